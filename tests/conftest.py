@@ -3,6 +3,7 @@
 import glob
 import importlib
 import os
+import signal
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -30,15 +31,21 @@ class Spec:
 DQN_TINY = "--total-timesteps 1500 --learning-starts 500 --train-frequency 2 --target-network-frequency 100"
 # 600 steps (3 Pendulum episodes), learning from step 200 -> 400 critic updates (4 logged).
 ACTOR_CRITIC_TINY = "--total-timesteps 600 --learning-starts 200"
+# The same 1500 steps for discrete SAC: 500 updates of critics, actor and alpha, 10 target updates.
+SAC_DISCRETE_TINY = "--total-timesteps 1500 --learning-starts 500 --update-frequency 2 --target-network-frequency 100"
 DQN_TAGS = {"losses/td_loss", "losses/q_values", "charts/epsilon"}
 DDPG_TAGS = {"losses/qf1_loss", "losses/qf1_values", "losses/actor_loss"}
 TWIN_TAGS = DDPG_TAGS | {"losses/qf2_loss", "losses/qf2_values"}
+SAC_TAGS = TWIN_TAGS | {"losses/alpha", "losses/alpha_loss"}
 SMALL = " --buffer-size 1000 --batch-size 32 --eval-episodes 2"
+SAC_LR = ("--policy-lr", "--q-lr")
 SPECS = {
     "dqn.py": Spec((DQN_TINY + SMALL).split(), DQN_TAGS, True, ("--learning-rate",)),
     "double_dqn.py": Spec((DQN_TINY + SMALL).split(), DQN_TAGS, True, ("--learning-rate",)),
     "ddpg.py": Spec((ACTOR_CRITIC_TINY + SMALL).split(), DDPG_TAGS, False, ("--learning-rate",)),
     "td3.py": Spec((ACTOR_CRITIC_TINY + SMALL).split(), TWIN_TAGS, False, ("--learning-rate",)),
+    "sac_continuous.py": Spec((ACTOR_CRITIC_TINY + SMALL).split(), SAC_TAGS, False, SAC_LR),
+    "sac_discrete.py": Spec((SAC_DISCRETE_TINY + SMALL).split(), SAC_TAGS, True, SAC_LR),
 }
 COMMON_TAGS = {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "eval/episodic_return"}
 SCRIPTS = sorted(SPECS)
@@ -84,3 +91,26 @@ def refused_in_process(script, args, tmp_path, monkeypatch, capsys):
 @pytest.fixture(params=SCRIPTS)
 def script(request):
     return request.param
+
+
+@pytest.fixture
+def in_process(monkeypatch, tmp_path):
+    """Run a script's main() in this process (to watch its functions), restoring the Ctrl-C handler after."""
+    handler = signal.getsignal(signal.SIGINT)
+    monkeypatch.chdir(tmp_path)
+
+    def main(module, args):
+        monkeypatch.setattr(sys, "argv", ["script", *args])
+        module.main()
+
+    yield main
+    signal.signal(signal.SIGINT, handler)
+
+
+def count_calls(module, monkeypatch):
+    """Record each call of the module's critic_loss, actor_loss and update_target as c, a or t in the returned list."""
+    events = []
+    for name, mark in (("critic_loss", "c"), ("actor_loss", "a"), ("update_target", "t")):
+        original = getattr(module, name)
+        monkeypatch.setattr(module, name, lambda *a, _f=original, _m=mark: events.append(_m) or _f(*a))
+    return events

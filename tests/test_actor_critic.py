@@ -1,14 +1,13 @@
-"""ddpg.py and td3.py on their own: the targets (7.9) and (7.13)-(7.15), the actor, the delay, truncation."""
+"""ddpg.py and td3.py on their own: the targets (7.9) and (7.13)-(7.15), the actor, the delay; and truncation in
+every actor-critic script."""
 
 import importlib
-import signal
-import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import SPECS, refused_in_process, run, scalars
+from conftest import SPECS, count_calls, refused_in_process, run, scalars
 
 ddpg = importlib.import_module("ddpg")
 td3 = importlib.import_module("td3")
@@ -95,26 +94,9 @@ def test_actor_loss_is_minus_q_and_leaves_the_critic_alone(module):
     assert all(p.requires_grad for p in qf1.parameters())  # and it is trainable again afterwards
 
 
-@pytest.fixture
-def in_process(monkeypatch, tmp_path):
-    """Run a script's main() in this process (to watch its functions), restoring the Ctrl-C handler after."""
-    handler = signal.getsignal(signal.SIGINT)
-    monkeypatch.chdir(tmp_path)
-
-    def main(module, args):
-        monkeypatch.setattr(sys, "argv", ["script", *args])
-        module.main()
-
-    yield main
-    signal.signal(signal.SIGINT, handler)
-
-
 @pytest.mark.parametrize("module, policy_frequency", [(ddpg, 1), (td3, 3)])
 def test_actor_and_targets_update_every_n_critic_updates(module, policy_frequency, in_process, monkeypatch):
-    events = []
-    for name, mark in (("critic_loss", "c"), ("actor_loss", "a"), ("update_target", "t")):
-        original = getattr(module, name)
-        monkeypatch.setattr(module, name, lambda *a, _f=original, _m=mark: events.append(_m) or _f(*a))
+    events = count_calls(module, monkeypatch)
     args = [*SPECS["td3.py"].tiny, "--eval-episodes", "0", "--policy-frequency", str(policy_frequency)]
     in_process(module, args)
     critics = 2 if module is td3 else 1  # critic_loss calls per critic update
@@ -126,13 +108,20 @@ def test_actor_and_targets_update_every_n_critic_updates(module, policy_frequenc
     assert "".join(events).startswith(one_period * (n_updates // policy_frequency))
 
 
-@pytest.mark.parametrize("script", ["ddpg.py", "td3.py"])
-def test_time_limit_is_bootstrapped_not_terminal(script, tmp_path):
-    # Reward 1 per step forever, cut at 5 steps, a 3-dimensional action with unequal bounds (checked by the env):
-    # Q -> 1 / (1 - 0.9) = 10, not 3.6 (the cut taken as terminal) or 8.3 (a step stored across a reset).
-    args = "--gamma 0.9 --total-timesteps 2000 --learning-starts 200 --tau 0.05 --policy-frequency 1"
-    args += " --batch-size 32 --eval-episodes 1"
-    p = run(script, "--env-id", "tests.envs:ConstantRewardBox-v0", *args.split(), cwd=tmp_path)
+@pytest.mark.parametrize(
+    "script, extra",
+    [
+        ("ddpg.py", ""),
+        ("td3.py", "--policy-frequency 1"),
+        ("sac_continuous.py", "--no-autotune --alpha 0"),  # alpha = 0: the soft value is the ordinary one
+        ("sac_discrete.py", "--no-autotune --alpha 0 --update-frequency 1 --target-network-frequency 1 --q-lr 3e-3"),
+    ],
+)
+def test_time_limit_is_bootstrapped_not_terminal(script, extra, tmp_path):
+    # Reward 1 per step forever, cut at 5 steps (continuous: a 3-dimensional action with unequal bounds, checked by
+    # the env): Q -> 1 / (1 - 0.9) = 10, not 3.6 (the cut taken as terminal) or 8.3 (a step stored across a reset).
+    args = "--gamma 0.9 --total-timesteps 2000 --learning-starts 200 --tau 0.05 --batch-size 32 --eval-episodes 1 "
+    p = run(script, "--env-id", SPECS[script].env("ConstantReward"), *(args + extra).split(), cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert scalars(tmp_path)["losses/qf1_values"][-1][1] == pytest.approx(10.0, abs=0.5)
 

@@ -1,4 +1,4 @@
-"""The parts every script copies byte for byte, tested in each copy: the buffer, the target update, counting."""
+"""The parts the scripts copy byte for byte, tested in each copy: the buffer, the target update, counting."""
 
 import importlib
 
@@ -77,3 +77,11 @@ def test_buffer_skips_masked_envs(module):
     rb = buffer(module, 10)
     add(rb, 1, 4, keep=np.array([True, False, True, False]))
     assert rb.size == 2 and rb.actions[:2].tolist() == [1, 3]
+
+
+@pytest.mark.parametrize("name", ["dqn", "double_dqn", "sac_discrete"])
+def test_update_counting_with_several_envs(name):
+    crossed = importlib.import_module(name).crossed
+    # With 3 envs the counter goes 3, 6, 9, ...: an update every 2 steps means 1 or 2 per advance.
+    assert [crossed(s, 3, 2) for s in (3, 6, 9, 12)] == [1, 2, 1, 2]
+    assert sum(crossed(s, 3, 100) for s in range(3, 3003, 3)) == 30

@@ -51,12 +51,6 @@ def test_time_limit_is_bootstrapped_not_terminal(script, num_envs, tmp_path):
     assert final_q == pytest.approx(10.0, abs=0.5)
 
 
-def test_update_counting_with_several_envs():
-    # With 3 envs the counter goes 3, 6, 9, ...: an update every 2 steps means 1 or 2 per advance.
-    assert [dqn.crossed(s, 3, 2) for s in (3, 6, 9, 12)] == [1, 2, 1, 2]
-    assert sum(dqn.crossed(s, 3, 100) for s in range(3, 3003, 3)) == 30
-
-
 def test_epsilon_decays_linearly_then_stays():
     assert dqn.linear_schedule(1.0, 0.1, 100, 50) == pytest.approx(0.55)
     assert dqn.linear_schedule(1.0, 0.1, 100, 500) == 0.1
