@@ -3,6 +3,7 @@
 import importlib
 
 import numpy as np
+import pytest
 
 maximization_bias = importlib.import_module("benchmarks.maximization_bias")
 
@@ -20,3 +21,25 @@ def test_the_bias_shrinks_with_more_samples():
     errors = [maximization_bias.estimation_errors(n, 100, 100, np.random.default_rng(0))[0] for n in (2, 20, 1000)]
     biases = [e.mean() for e in errors]
     assert biases[0] > biases[1] > biases[2] > 0 and biases[2] < 0.05
+
+
+overestimation = importlib.import_module("benchmarks.overestimation")
+
+
+def test_obtained_return_per_state_by_hand():
+    # two states, reward 1: returns 1 + 0.9 = 1.9 from the first and 1 from the last, mean 1.45
+    assert overestimation.discounted_return_per_state(2, 1.0, 0.9) == pytest.approx(1.45)
+    # a long episode: 1/(1 - 0.9) = 10 less the tail sum_k 0.9^k / 0.1 = 90 lost at its end, spread over its 2000 states
+    assert overestimation.discounted_return_per_state(2000, 1.0, 0.9) == pytest.approx(10.0 - 90 / 2000)
+
+
+def test_curves_average_each_window():
+    logged = {
+        "losses/q_values": ([400, 800, 1200], [1.0, 3.0, 8.0]),
+        "charts/episodic_length": ([500, 900, 1500], [1, 2, 2]),
+        "charts/episodic_return": ([500, 900, 1500], [1.0, 2.0, 2.0]),
+    }
+    steps, q, g = overestimation.curves(logged, 0.9, 1000, 2000)
+    assert steps.tolist() == [1000, 2000] and q.tolist() == [2.0, 8.0]
+    # window 1: an episode of 1 state (return 1) and one of 2 states (1.9 and 1), each state weighted once
+    assert g[0] == pytest.approx((1 + 1.9 + 1) / 3) and g[1] == pytest.approx(1.45)

@@ -13,6 +13,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 README = os.path.join(ROOT, "README.md")
 SCRIPTS = ["dqn.py", "double_dqn.py", "ddpg.py", "td3.py", "sac_continuous.py", "sac_discrete.py"]
 EQUATION = re.compile(r"\(7\.\d+\)")
+TABLE_7_1_ROWS = ["data", "networks", "critic loss", "target", "actor loss", "target update"]
+TABLE_7_1_ROWS += ["overestimation fix", "actions"]
 
 
 def script_lines(script):
@@ -71,7 +73,7 @@ def test_every_equation_in_the_map_is_on_the_lines_it_names():
         for script, numbers in places.items():
             lines = script_lines(script)
             for n in numbers:
-                assert equation in lines[n - 1], f"README: {equation} at {script}:{n}, but that line is {lines[n - 1]!r}"
+                assert equation in lines[n - 1], f"README: {equation} at {script}:{n}, which is {lines[n - 1]!r}"
 
 
 def test_every_equation_comment_in_the_scripts_is_in_the_map():
@@ -81,8 +83,7 @@ def test_every_equation_comment_in_the_scripts_is_in_the_map():
 
 def test_every_table_7_1_entry_names_what_is_on_its_line():
     rows = table_7_1_rows(read_readme())
-    wanted = {"data", "networks", "critic loss", "target", "actor loss", "target update", "overestimation fix", "actions"}
-    assert {name for name, _ in rows} == wanted
+    assert [name for name, _ in rows] == TABLE_7_1_ROWS
     for name, cells in rows:
         assert set(cells) == set(SCRIPTS)
         for script, entries in cells.items():

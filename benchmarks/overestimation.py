@@ -1,0 +1,160 @@
+"""Overestimation in practice: DQN's and Double DQN's value estimates against the returns they actually obtain.
+
+In the spirit of van Hasselt, Guez and Silver 2016 (figure 3): train dqn.py and double_dqn.py on the same
+environment and seeds, and compare over training (1) the networks' estimate Q(s, a) of the visited states
+(`losses/q_values`, the mean over each replay mini-batch) with (2) the discounted return actually obtained
+from the states of the episodes played around that time. CartPole pays 1 per step, so (2) is exact from the
+episode lengths, and no value can exceed 1 / (1 - gamma): an estimate above that line is overestimation for
+certain. The chapter's 7.2.6 explains the bias; benchmarks/maximization_bias.py shows it in isolation.
+
+    pip install -r benchmarks/requirements-bench.txt
+    python benchmarks/overestimation.py                      # CartPole-v1, seeds 1-3, 100k steps each
+    python benchmarks/overestimation.py --seeds 1 2 3 4 5 --jobs 2
+"""
+
+import csv
+import os
+import sys
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import run_script, scalars  # noqa: E402
+
+SCRIPTS = ("dqn.py", "double_dqn.py")
+
+
+@dataclass
+class Args:
+    env_id: str = "CartPole-v1"
+    """an environment that pays the same reward at every step (the obtained return is computed from lengths)"""
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 3])
+    """the seeds, the same for both scripts"""
+    total_timesteps: int = 100_000
+    """the budget of every run"""
+    gamma: float = 0.98
+    """the discount of the runs and of the obtained return"""
+    window: int = 5_000
+    """environment steps per point of the comparison"""
+    jobs: int = 1
+    """runs at the same time (more than one distorts the wall times, not the results)"""
+    out_dir: str = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "overestimation")
+    """where runs, the CSV, the table and the plot go; finished runs there are kept and not repeated"""
+
+
+def discounted_return_per_state(length: int, reward: float, gamma: float) -> float:
+    """The discounted return from a state of an episode of `length` steps paying `reward` each, averaged over its
+    states: (1/L) sum_{t<L} reward (1 - gamma^(L-t)) / (1 - gamma)."""
+    k = np.arange(1, length + 1)
+    return float(reward * np.mean((1 - gamma**k) / (1 - gamma)))
+
+
+def curves(logged: dict, gamma: float, window: int, budget: int):
+    """Per window of steps: the mean logged Q(s, a) and the mean discounted return obtained per visited state."""
+    edges = np.arange(0, budget + window, window)
+    q_steps, q_values = map(np.array, logged["losses/q_values"])
+    ends, lengths = map(np.array, logged["charts/episodic_length"])
+    _, returns = map(np.array, logged["charts/episodic_return"])
+    obtained = np.array([discounted_return_per_state(int(n), r / n, gamma) for n, r in zip(lengths, returns)])
+    q, g = [], []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        in_q, in_g = (q_steps > lo) & (q_steps <= hi), (ends > lo) & (ends <= hi)
+        q.append(q_values[in_q].mean() if in_q.any() else np.nan)
+        # weighted by length: every visited state counts once
+        g.append(np.average(obtained[in_g], weights=lengths[in_g]) if in_g.any() else np.nan)
+    return edges[1:], np.array(q), np.array(g)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    if args.total_timesteps <= 0 or args.window <= 0 or args.jobs <= 0 or not 0 < args.gamma < 1 or not args.seeds:
+        print("error: --total-timesteps, --window, --jobs must be positive, --gamma in (0, 1)", file=sys.stderr)
+        sys.exit(2)
+    runs = [(script, seed) for seed in args.seeds for script in SCRIPTS]
+
+    def one(job):
+        script, seed = job
+        workdir = os.path.join(args.out_dir, f"{args.env_id.replace('/', '_')}__{script[:-3]}__{seed}")
+        flags = ["--env-id", args.env_id, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps)]
+        result = run_script(script, [*flags, "--gamma", str(args.gamma)], workdir)
+        print(f"  {script} seed {seed}: eval {result['eval']}, {result['wall_s']:.0f} s", flush=True)
+        return job, workdir, result
+
+    print(f"{len(runs)} runs of {args.total_timesteps} steps on {args.env_id} (finished ones are reused)", flush=True)
+    try:
+        with ThreadPoolExecutor(args.jobs) as pool:
+            finished = list(pool.map(one, runs))
+    except KeyboardInterrupt:
+        print(f"interrupted: finished runs are kept in {args.out_dir}; run again to go on", file=sys.stderr)
+        sys.exit(130)
+
+    warnings.simplefilter("ignore", RuntimeWarning)  # windows before learning starts have no Q-values: NaN
+    table = {}
+    for (script, seed), workdir, result in finished:
+        steps, q, g = curves(scalars(workdir, result), args.gamma, args.window, args.total_timesteps)
+        table[script, seed] = (steps, q, g, result["eval"])
+    bound = 1 / (1 - args.gamma)
+    os.makedirs(args.out_dir, exist_ok=True)
+    with open(os.path.join(args.out_dir, "overestimation.csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["script", "seed", "step", "mean_q_value", "obtained_discounted_return"])
+        for (script, seed), (steps, q, g, _) in sorted(table.items()):
+            writer.writerows([script, seed, int(s), f"{qv:.3f}", f"{gv:.3f}"] for s, qv, gv in zip(steps, q, g))
+
+    lines = [
+        f"{args.env_id}, gamma {args.gamma} (no value can exceed {bound:.1f}), seeds {args.seeds}, "
+        f"mean over seeds of the per-window means",
+        "",
+        "| step | DQN Q(s, a) | DQN obtained | Double DQN Q(s, a) | Double DQN obtained |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    mean = {s: [np.nanmean([table[s, seed][i] for seed in args.seeds], axis=0) for i in (1, 2)] for s in SCRIPTS}
+    steps = table[SCRIPTS[0], args.seeds[0]][0]
+    for i, step in enumerate(steps):
+        cells = [f"{mean[s][k][i]:.1f}" for s in SCRIPTS for k in (0, 1)]
+        lines.append(f"| {int(step)} | " + " | ".join(cells) + " |")
+    for s in SCRIPTS:
+        over = np.nanmean([(table[s, seed][1] - table[s, seed][2])[-4:] for seed in args.seeds])
+        peak = max(np.nanmax(table[s, seed][1]) for seed in args.seeds)
+        evals = [table[s, seed][3] for seed in args.seeds]
+        lines.append(
+            f"\n{s}: estimate minus obtained over the last {4 * args.window} steps {over:+.1f}; highest window mean "
+            f"Q {peak:.1f} (bound {bound:.1f}); final evaluations {evals}"
+        )
+    report = "\n".join(lines)
+    print(report)
+    with open(os.path.join(args.out_dir, "overestimation.md"), "w") as f:
+        f.write(report + "\n")
+
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(no plot: matplotlib is not installed; pip install -r benchmarks/requirements-bench.txt)")
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for s, color in zip(SCRIPTS, ("tab:red", "tab:blue")):
+        name = "DQN" if s == "dqn.py" else "Double DQN"
+        q_all = np.array([table[s, seed][1] for seed in args.seeds])
+        ax.plot(steps, np.nanmean(q_all, axis=0), color=color, label=f"{name}: estimate Q(s, a)")
+        ax.fill_between(steps, np.nanmin(q_all, axis=0), np.nanmax(q_all, axis=0), color=color, alpha=0.15)
+        ax.plot(steps, mean[s][1], color=color, linestyle="--", label=f"{name}: return obtained")
+    ax.axhline(bound, color="black", linewidth=1, linestyle=":", label=r"$1/(1-\gamma)$, the largest possible value")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("discounted value")
+    ax.set_title(f"{args.env_id}: value estimates vs returns obtained ({len(args.seeds)} seeds, min-max shaded)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(args.out_dir, "overestimation.png")
+    fig.savefig(path, dpi=120)
+    print(f"plot: {path}")
+
+
+if __name__ == "__main__":
+    main()
