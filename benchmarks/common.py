@@ -6,10 +6,24 @@ import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(ROOT, "benchmarks", "results")
+RUNS = os.path.join(RESULTS, "runs")  # one folder per finished run, shared by the benchmarks (not committed)
+
+
+def workdir_of(script: str, env_id: str, seed: int, budget: int) -> str:
+    """Where the run of a script at its defaults on env_id, seed and budget lives."""
+    return os.path.join(RUNS, f"{env_id.replace('/', '_')}__{script[: -len('.py')]}__{seed}__{budget}")
+
+
+def default_run(script: str, env_id: str, seed: int, budget: int) -> dict:
+    """Train a script at its defaults on env_id for budget steps (one torch thread), or reuse the finished run."""
+    args = ["--env-id", env_id, "--seed", str(seed), "--total-timesteps", str(budget)]
+    return run_script(script, args, workdir_of(script, env_id, seed, budget))
 
 
 def run_script(script: str, args: list, workdir: str) -> dict:
@@ -29,8 +43,12 @@ def run_script(script: str, args: list, workdir: str) -> dict:
             os.remove(path)
         os.rmdir(old)
     start = time.time()
+    # One thread per run: the figures then do not depend on how many runs share the machine (the order of
+    # floating-point sums changes with the thread count).
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     with open(os.path.join(workdir, "stdout.txt"), "w") as out, open(os.path.join(workdir, "stderr.txt"), "w") as err:
-        proc = subprocess.run([sys.executable, os.path.join(ROOT, script), *args], cwd=workdir, stdout=out, stderr=err)
+        command = [sys.executable, os.path.join(ROOT, script), *args]
+        proc = subprocess.run(command, cwd=workdir, stdout=out, stderr=err, env=env)
     if proc.returncode == 130:
         raise KeyboardInterrupt
     if proc.returncode != 0:
@@ -56,3 +74,17 @@ def scalars(workdir: str, result: dict) -> dict:
     return {
         tag: ([e.step for e in acc.Scalars(tag)], [e.value for e in acc.Scalars(tag)]) for tag in acc.Tags()["scalars"]
     }
+
+
+def run_all(function, items, jobs: int) -> list:
+    """[function(item) for item in items], `jobs` at a time; on Ctrl-C no new run starts, the finished ones are
+    kept on disk, and the benchmark exits 130."""
+    pool = ThreadPoolExecutor(jobs)
+    try:
+        results = list(pool.map(function, items))
+    except KeyboardInterrupt:
+        pool.shutdown(wait=True, cancel_futures=True)  # the running scripts got the Ctrl-C too and stop cleanly
+        print("interrupted: the finished runs are kept; the same command goes on from there", file=sys.stderr)
+        sys.exit(130)
+    pool.shutdown()
+    return results

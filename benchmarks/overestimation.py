@@ -13,17 +13,18 @@ certain. The chapter's 7.2.6 explains the bias; benchmarks/maximization_bias.py 
 """
 
 import csv
+import importlib
 import os
 import sys
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import run_script, scalars  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the scripts, for their defaults
+from common import RESULTS, default_run, run_all, scalars, workdir_of  # noqa: E402
 
 SCRIPTS = ("dqn.py", "double_dqn.py")
 
@@ -36,14 +37,12 @@ class Args:
     """the seeds, the same for both scripts"""
     total_timesteps: int = 100_000
     """the budget of every run"""
-    gamma: float = 0.98
-    """the discount of the runs and of the obtained return"""
     window: int = 5_000
     """environment steps per point of the comparison"""
     jobs: int = 1
     """runs at the same time (more than one distorts the wall times, not the results)"""
-    out_dir: str = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "overestimation")
-    """where runs, the CSV, the table and the plot go; finished runs there are kept and not repeated"""
+    out_dir: str = os.path.join(RESULTS, "overestimation")
+    """where the CSV, the table and the plot go (the runs are shared with learning.py under results/runs)"""
 
 
 def discounted_return_per_state(length: int, reward: float, gamma: float) -> float:
@@ -71,33 +70,27 @@ def curves(logged: dict, gamma: float, window: int, budget: int):
 
 def main() -> None:
     args = tyro.cli(Args)
-    if args.total_timesteps <= 0 or args.window <= 0 or args.jobs <= 0 or not 0 < args.gamma < 1 or not args.seeds:
-        print("error: --total-timesteps, --window, --jobs must be positive, --gamma in (0, 1)", file=sys.stderr)
+    if args.total_timesteps <= 0 or args.window <= 0 or args.jobs <= 0 or not args.seeds:
+        print("error: --total-timesteps, --window and --jobs must be positive, --seeds not empty", file=sys.stderr)
         sys.exit(2)
+    gamma = importlib.import_module("dqn").Args.gamma  # the runs use the scripts' default discount
     runs = [(script, seed) for seed in args.seeds for script in SCRIPTS]
 
     def one(job):
         script, seed = job
-        workdir = os.path.join(args.out_dir, f"{args.env_id.replace('/', '_')}__{script[:-3]}__{seed}")
-        flags = ["--env-id", args.env_id, "--seed", str(seed), "--total-timesteps", str(args.total_timesteps)]
-        result = run_script(script, [*flags, "--gamma", str(args.gamma)], workdir)
+        result = default_run(script, args.env_id, seed, args.total_timesteps)
         print(f"  {script} seed {seed}: eval {result['eval']}, {result['wall_s']:.0f} s", flush=True)
-        return job, workdir, result
+        return job, workdir_of(script, args.env_id, seed, args.total_timesteps), result
 
     print(f"{len(runs)} runs of {args.total_timesteps} steps on {args.env_id} (finished ones are reused)", flush=True)
-    try:
-        with ThreadPoolExecutor(args.jobs) as pool:
-            finished = list(pool.map(one, runs))
-    except KeyboardInterrupt:
-        print(f"interrupted: finished runs are kept in {args.out_dir}; run again to go on", file=sys.stderr)
-        sys.exit(130)
+    finished = run_all(one, runs, args.jobs)
 
     warnings.simplefilter("ignore", RuntimeWarning)  # windows before learning starts have no Q-values: NaN
     table = {}
     for (script, seed), workdir, result in finished:
-        steps, q, g = curves(scalars(workdir, result), args.gamma, args.window, args.total_timesteps)
+        steps, q, g = curves(scalars(workdir, result), gamma, args.window, args.total_timesteps)
         table[script, seed] = (steps, q, g, result["eval"])
-    bound = 1 / (1 - args.gamma)
+    bound = 1 / (1 - gamma)
     os.makedirs(args.out_dir, exist_ok=True)
     with open(os.path.join(args.out_dir, "overestimation.csv"), "w", newline="") as f:
         writer = csv.writer(f)
@@ -106,7 +99,7 @@ def main() -> None:
             writer.writerows([script, seed, int(s), f"{qv:.3f}", f"{gv:.3f}"] for s, qv, gv in zip(steps, q, g))
 
     lines = [
-        f"{args.env_id}, gamma {args.gamma} (no value can exceed {bound:.1f}), seeds {args.seeds}, "
+        f"{args.env_id}, gamma {gamma} (no value can exceed {bound:.1f}), seeds {args.seeds}, "
         f"mean over seeds of the per-window means",
         "",
         "| step | DQN Q(s, a) | DQN obtained | Double DQN Q(s, a) | Double DQN obtained |",

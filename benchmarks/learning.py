@@ -1,0 +1,190 @@
+"""Learning benchmark: does each script learn its default environment, and how long does it take?
+
+Runs every script at its defaults on its default environment for each seed (plus any `script:env:budget`
+given with --runs), one torch thread per run, and collects what each run logged. Writes, under
+benchmarks/results/:
+  learning.csv         script, env, seed, budget, final evaluation (mean return over 10 episodes), wall seconds
+  learning.md          the README's results table: mean ± std over seeds, median wall time, the machine, and a
+                       published reference figure with its source and budget
+  curves/*.png         learning curves (episodic return of the training episodes against environment steps;
+                       mean over seeds, min-max shaded), with matplotlib
+
+Finished runs are kept (benchmarks/results/runs/) and skipped when the benchmark runs again, so an interrupted
+benchmark resumes; Ctrl-C stops it without losing finished runs.
+
+    pip install -r benchmarks/requirements-bench.txt
+    python benchmarks/learning.py                            # the six scripts, seeds 1-5, one run at a time
+    python benchmarks/learning.py --jobs 2 --scripts td3.py sac_continuous.py
+    python benchmarks/learning.py --runs td3.py:Hopper-v5:1000000 --seeds 1 2 3
+"""
+
+import csv
+import importlib
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import tyro
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the scripts, for their defaults
+from common import RESULTS, default_run, run_all, scalars, workdir_of  # noqa: E402
+
+SCRIPTS = ["dqn.py", "double_dqn.py", "ddpg.py", "td3.py", "sac_continuous.py", "sac_discrete.py"]
+
+# Published figures to compare with: (figure, budget, source). The SB3 ones are the RL Zoo's trained agents
+# (their own tuned hyperparameters and networks), each evaluated over 10 episodes of one agent: their ± is
+# over episodes, where ours is over seeds.
+REFERENCES = {
+    ("dqn.py", "CartPole-v1"): ("500.0 ± 0.0", "50k", "SB3 RL Zoo, huggingface.co/sb3/dqn-CartPole-v1 (256-256 net)"),
+    ("ddpg.py", "Pendulum-v1"): ("−189.8 ± 112.8", "20k", "SB3 RL Zoo, huggingface.co/qgallouedec/ddpg-Pendulum-v1"),
+    ("td3.py", "Pendulum-v1"): ("−196.0 ± 119.0", "20k", "SB3 RL Zoo, huggingface.co/sb3/td3-Pendulum-v1"),
+    ("sac_continuous.py", "Pendulum-v1"): (
+        "−184.4 ± 106.9",
+        "20k",
+        "SB3 RL Zoo, huggingface.co/qgallouedec/sac-Pendulum-v1",
+    ),
+}
+
+
+@dataclass
+class Args:
+    scripts: list[str] = field(default_factory=lambda: list(SCRIPTS))
+    """the scripts to run at their defaults on their default environments"""
+    runs: list[str] = field(default_factory=list)
+    """more runs as script:env:budget, e.g. td3.py:Hopper-v5:1000000"""
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
+    """the seeds of every script x env x budget"""
+    jobs: int = 1
+    """runs at the same time (more than one inflates the wall times)"""
+    out_dir: str = RESULTS
+    """where the CSV, the table and the curves go"""
+
+
+def defaults(script: str):
+    """The default environment and budget of a script, read from its own Args."""
+    module = importlib.import_module(script[: -len(".py")])
+    return module.Args.env_id, module.Args.total_timesteps
+
+
+def machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {os.cpu_count()} cores, one torch thread per run"
+
+
+def curve(logged: dict, budget: int, bins: int = 40):
+    """Mean episodic return of the training episodes that ended in each of `bins` equal stretches of steps,
+    carried forward over stretches where none ended."""
+    steps, returns = map(np.array, logged["charts/episodic_return"])
+    edges = np.linspace(0, budget, bins + 1)
+    values, last = [], np.nan
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        inside = (steps > lo) & (steps <= hi)
+        last = returns[inside].mean() if inside.any() else last
+        values.append(last)
+    return edges[1:], np.array(values)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    groups = []  # (script, env, budget)
+    for script in args.scripts:
+        if script not in SCRIPTS:
+            print(f"error: --scripts: {script!r} is not one of {', '.join(SCRIPTS)}", file=sys.stderr)
+            sys.exit(2)
+        groups.append((script, *defaults(script)))
+    for spec in args.runs:
+        parts = spec.rsplit(":", 2)
+        if len(parts) != 3 or parts[0] not in SCRIPTS or not parts[2].isdigit() or int(parts[2]) <= 0:
+            print(f"error: --runs: {spec!r} is not script:env:budget with one of the six scripts", file=sys.stderr)
+            sys.exit(2)
+        groups.append((parts[0], parts[1], int(parts[2])))
+    if args.jobs <= 0 or not args.seeds:
+        print("error: --jobs must be positive and --seeds not empty", file=sys.stderr)
+        sys.exit(2)
+    jobs = [(group, seed) for group in groups for seed in args.seeds]
+    done, start = [], time.time()
+
+    def one(job):
+        (script, env_id, budget), seed = job
+        result = default_run(script, env_id, seed, budget)
+        done.append(job)
+        print(
+            f"[{len(done)}/{len(jobs)}, {time.time() - start:.0f} s] {script} {env_id} {budget} seed {seed}: "
+            f"eval {result['eval']}, {result['wall_s']:.0f} s",
+            flush=True,
+        )
+        return job, result
+
+    print(f"{len(jobs)} runs, {args.jobs} at a time; finished runs under {RESULTS}/runs are reused", flush=True)
+    finished = dict(run_all(one, jobs, args.jobs))
+
+    os.makedirs(args.out_dir, exist_ok=True)
+    with open(os.path.join(args.out_dir, "learning.csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["script", "env", "seed", "budget", "eval_mean_return", "wall_s"])
+        for ((script, env_id, budget), seed), result in finished.items():
+            writer.writerow([script, env_id, seed, budget, result["eval"], result["wall_s"]])
+
+    lines = [
+        f"Measured on {machine()}; final evaluation of each seed's policy over 10 episodes; seeds {args.seeds}.",
+        "",
+        "| script | env | budget | final eval, mean ± std over seeds | per seed | median wall | reference |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for script, env_id, budget in groups:
+        results = [finished[(script, env_id, budget), seed] for seed in args.seeds]
+        evals = [r["eval"] for r in results]
+        walls = [r["wall_s"] for r in results]
+        figure, ref_budget, source = REFERENCES.get((script, env_id), ("—", "", "no published figure at this budget"))
+        reference = f"{figure} ({ref_budget}, {source})" if ref_budget else f"— ({source})"
+        lines.append(
+            f"| `{script}` | {env_id} | {budget // 1000}k | {np.mean(evals):.1f} ± {np.std(evals):.1f} | "
+            f"{', '.join(f'{e:.1f}' for e in evals)} | {statistics.median(walls):.0f} s | {reference} |"
+        )
+    table = "\n".join(lines)
+    print("\n" + table)
+    with open(os.path.join(args.out_dir, "learning.md"), "w") as f:
+        f.write(table + "\n")
+
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(no curves: matplotlib is not installed; pip install -r benchmarks/requirements-bench.txt)")
+        return
+    os.makedirs(os.path.join(args.out_dir, "curves"), exist_ok=True)
+    for script, env_id, budget in groups:
+        per_seed = []
+        for seed in args.seeds:
+            workdir = workdir_of(script, env_id, seed, budget)
+            x, y = curve(scalars(workdir, finished[(script, env_id, budget), seed]), budget)
+            per_seed.append(y)
+        per_seed = np.array(per_seed)
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ax.plot(x, np.nanmean(per_seed, axis=0), label=f"mean of {len(args.seeds)} seeds")
+        ax.fill_between(x, np.nanmin(per_seed, axis=0), np.nanmax(per_seed, axis=0), alpha=0.25, label="min-max")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episodic return (training)")
+        ax.set_title(f"{script} on {env_id}")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = os.path.join(args.out_dir, "curves", f"{script[: -len('.py')]}__{env_id.replace('/', '_')}.png")
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        print(f"curve: {path}")
+
+
+if __name__ == "__main__":
+    main()
