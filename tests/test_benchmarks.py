@@ -43,3 +43,24 @@ def test_curves_average_each_window():
     assert steps.tolist() == [1000, 2000] and q.tolist() == [2.0, 8.0]
     # window 1: an episode of 1 state (return 1) and one of 2 states (1.9 and 1), each state weighted once
     assert g[0] == pytest.approx((1 + 1.9 + 1) / 3) and g[1] == pytest.approx(1.45)
+
+
+learning = importlib.import_module("benchmarks.learning")
+throughput = importlib.import_module("benchmarks.throughput")
+
+
+def test_learning_curve_bins_and_carries_forward():
+    logged = {"charts/episodic_return": ([10, 20, 70], [1.0, 3.0, 5.0])}
+    steps, values = learning.curve(logged, 100, bins=4)  # stretches (0, 25], (25, 50], (50, 75], (75, 100]
+    assert steps.tolist() == [25, 50, 75, 100] and values.tolist() == [2.0, 2.0, 5.0, 5.0]
+
+
+def test_update_macs_by_hand():
+    # DQN on CartPole, batch 128: a 4-120-84-2 network, forward 4*120 + 120*84 + 84*2 = 10728 multiply-adds;
+    # the target network's forward plus the online network's forward and backward (twice a forward): 4 forwards
+    assert throughput.update_macs(throughput.CASES["dqn.py"]) == 4 * 10728 * 128
+    # TD3 on Pendulum, batch 256: critic 4-256-256-1 (66816), actor 3-256-256-1 (66560); per update the target
+    # (mu' + 2 Q'), the twin critics (2 x 3 Q) and half an actor update (3 mu + 2 Q)
+    assert throughput.update_macs(throughput.CASES["td3.py"]) == int(
+        (66560 + 8 * 66816 + (3 * 66560 + 2 * 66816) / 2) * 256
+    )
