@@ -65,7 +65,7 @@ class Args:
     """the replay buffer's capacity in transitions"""
     gamma: float = 0.98
     """the discount factor gamma"""
-    tau: float = 0.005
+    tau: float = 0.02
     """target smoothing coefficient of the soft update (7.11)"""
     batch_size: int = 256
     """the mini-batch size sampled from the replay buffer"""
