@@ -88,3 +88,16 @@ def run_all(function, items, jobs: int) -> list:
         sys.exit(130)
     pool.shutdown()
     return results
+
+
+def pyplot(what: str):
+    """matplotlib.pyplot for writing PNGs without a display, or None (saying so) when matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print(f"(no {what}: matplotlib is not installed; pip install -r benchmarks/requirements-bench.txt)")
+        return None
+    return plt

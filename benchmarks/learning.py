@@ -32,7 +32,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the scripts, for their defaults
-from common import RESULTS, default_run, run_all, scalars, workdir_of  # noqa: E402
+from common import RESULTS, default_run, pyplot, run_all, scalars, workdir_of  # noqa: E402
 
 SCRIPTS = ["dqn.py", "double_dqn.py", "ddpg.py", "td3.py", "sac_continuous.py", "sac_discrete.py"]
 
@@ -156,13 +156,8 @@ def main() -> None:
     with open(os.path.join(args.out_dir, "learning.md"), "w") as f:
         f.write(table + "\n")
 
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("(no curves: matplotlib is not installed; pip install -r benchmarks/requirements-bench.txt)")
+    plt = pyplot("curves")
+    if plt is None:
         return
     os.makedirs(os.path.join(args.out_dir, "curves"), exist_ok=True)
     for script, env_id, budget in groups:

@@ -24,7 +24,7 @@ import tyro
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the scripts, for their defaults
-from common import RESULTS, default_run, run_all, scalars, workdir_of  # noqa: E402
+from common import RESULTS, default_run, pyplot, run_all, scalars, workdir_of  # noqa: E402
 
 SCRIPTS = ("dqn.py", "double_dqn.py")
 
@@ -123,13 +123,8 @@ def main() -> None:
     with open(os.path.join(args.out_dir, "overestimation.md"), "w") as f:
         f.write(report + "\n")
 
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("(no plot: matplotlib is not installed; pip install -r benchmarks/requirements-bench.txt)")
+    plt = pyplot("plot")
+    if plt is None:
         return
     fig, ax = plt.subplots(figsize=(7, 4))
     for s, color in zip(SCRIPTS, ("tab:red", "tab:blue")):
