@@ -4,12 +4,13 @@ In the spirit of van Hasselt, Guez and Silver 2016 (figure 3): train dqn.py and 
 environment and seeds, and compare over training (1) the networks' estimate Q(s, a) of the visited states
 (`losses/q_values`, the mean over each replay mini-batch) with (2) the discounted return actually obtained
 from the states of the episodes played around that time. CartPole pays 1 per step, so (2) is exact from the
-episode lengths, and no value can exceed 1 / (1 - gamma): an estimate above that line is overestimation for
-certain. The chapter's 7.2.6 explains the bias; benchmarks/maximization_bias.py shows it in isolation.
+episode lengths (of an episode cut by the time limit only the states far enough from the cut count), and no
+value can exceed 1 / (1 - gamma): an estimate above that line is overestimation for certain. The chapter's
+7.2.6 explains the bias; benchmarks/maximization_bias.py shows it in isolation.
 
     pip install -r benchmarks/requirements-bench.txt
-    python benchmarks/overestimation.py                      # CartPole-v1, seeds 1-3, 100k steps each
-    python benchmarks/overestimation.py --seeds 1 2 3 4 5 --jobs 2
+    python benchmarks/overestimation.py                      # CartPole-v1, seeds 1-5, 100k steps each
+    python benchmarks/overestimation.py --seeds 1 2 3 --jobs 2
 """
 
 import csv
@@ -19,6 +20,7 @@ import sys
 import warnings
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 import numpy as np
 import tyro
 
@@ -33,7 +35,7 @@ SCRIPTS = ("dqn.py", "double_dqn.py")
 class Args:
     env_id: str = "CartPole-v1"
     """an environment that pays the same reward at every step (the obtained return is computed from lengths)"""
-    seeds: list[int] = field(default_factory=lambda: [1, 2, 3])
+    seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
     """the seeds, the same for both scripts"""
     total_timesteps: int = 100_000
     """the budget of every run"""
@@ -45,26 +47,37 @@ class Args:
     """where the CSV, the table and the plot go (the runs are shared with learning.py under results/runs)"""
 
 
-def discounted_return_per_state(length: int, reward: float, gamma: float) -> float:
+def discounted_return_per_state(length: int, reward: float, gamma: float, states: int = 0) -> float:
     """The discounted return from a state of an episode of `length` steps paying `reward` each, averaged over its
-    states: (1/L) sum_{t<L} reward (1 - gamma^(L-t)) / (1 - gamma)."""
-    k = np.arange(1, length + 1)
+    first `states` states (all of them when 0): reward (1 - gamma^(L-t)) / (1 - gamma) from state t."""
+    k = np.arange(length, length - (states or length), -1)  # the steps left from each state
     return float(reward * np.mean((1 - gamma**k) / (1 - gamma)))
 
 
-def curves(logged: dict, gamma: float, window: int, budget: int):
-    """Per window of steps: the mean logged Q(s, a) and the mean discounted return obtained per visited state."""
+def curves(logged: dict, gamma: float, window: int, budget: int, time_limit: int = 0):
+    """Per window of steps: the mean logged Q(s, a) and the mean discounted return obtained per visited state.
+
+    An episode cut by the time limit would have gone on: from its last states the return obtained falls short
+    of what the policy would earn. Only its states at least H steps before the cut count, with gamma^H <= 1 %,
+    so that what the cut took away is at most 1 % of 1 / (1 - gamma).
+    """
     edges = np.arange(0, budget + window, window)
     q_steps, q_values = map(np.array, logged["losses/q_values"])
     ends, lengths = map(np.array, logged["charts/episodic_length"])
     _, returns = map(np.array, logged["charts/episodic_return"])
-    obtained = np.array([discounted_return_per_state(int(n), r / n, gamma) for n, r in zip(lengths, returns)])
+    horizon = int(np.ceil(np.log(0.01) / np.log(gamma)))
+    counted = np.array([n - horizon if n == time_limit else n for n in lengths])
+    kept = counted > 0
+    ends, lengths, returns, counted = ends[kept], lengths[kept], returns[kept], counted[kept]
+    obtained = np.array(
+        [discounted_return_per_state(int(n), r / n, gamma, int(c)) for n, r, c in zip(lengths, returns, counted)]
+    )
     q, g = [], []
     for lo, hi in zip(edges[:-1], edges[1:]):
         in_q, in_g = (q_steps > lo) & (q_steps <= hi), (ends > lo) & (ends <= hi)
         q.append(q_values[in_q].mean() if in_q.any() else np.nan)
-        # weighted by length: every visited state counts once
-        g.append(np.average(obtained[in_g], weights=lengths[in_g]) if in_g.any() else np.nan)
+        # weighted by the states counted: every visited state counts once
+        g.append(np.average(obtained[in_g], weights=counted[in_g]) if in_g.any() else np.nan)
     return edges[1:], np.array(q), np.array(g)
 
 
@@ -74,6 +87,7 @@ def main() -> None:
         print("error: --total-timesteps, --window and --jobs must be positive, --seeds not empty", file=sys.stderr)
         sys.exit(2)
     gamma = importlib.import_module("dqn").Args.gamma  # the runs use the scripts' default discount
+    time_limit = gym.spec(args.env_id).max_episode_steps or 0
     runs = [(script, seed) for seed in args.seeds for script in SCRIPTS]
 
     def one(job):
@@ -88,7 +102,8 @@ def main() -> None:
     warnings.simplefilter("ignore", RuntimeWarning)  # windows before learning starts have no Q-values: NaN
     table = {}
     for (script, seed), workdir, result in finished:
-        steps, q, g = curves(scalars(workdir, result), gamma, args.window, args.total_timesteps)
+        logged = scalars(workdir, result)
+        steps, q, g = curves(logged, gamma, args.window, args.total_timesteps, time_limit)
         table[script, seed] = (steps, q, g, result["eval"])
     bound = 1 / (1 - gamma)
     os.makedirs(args.out_dir, exist_ok=True)
@@ -136,7 +151,7 @@ def main() -> None:
     ax.axhline(bound, color="black", linewidth=1, linestyle=":", label=r"$1/(1-\gamma)$, the largest possible value")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("discounted value")
-    ax.set_title(f"{args.env_id}: value estimates vs returns obtained ({len(args.seeds)} seeds, min-max shaded)")
+    ax.set_title(f"{args.env_id}: estimates vs returns obtained ({len(args.seeds)} seeds, estimates min-max)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = os.path.join(args.out_dir, "overestimation.png")

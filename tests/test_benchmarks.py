@@ -45,6 +45,19 @@ def test_curves_average_each_window():
     assert g[0] == pytest.approx((1 + 1.9 + 1) / 3) and g[1] == pytest.approx(1.45)
 
 
+def test_curves_count_only_the_states_far_from_a_time_limit_cut():
+    # gamma 0.5: gamma^7 <= 1 % < gamma^6, so of an episode cut at its limit of 10 steps the first 3 states count
+    logged = {
+        "losses/q_values": ([500], [1.0]),
+        "charts/episodic_length": ([100, 200], [10, 4]),
+        "charts/episodic_return": ([100, 200], [10.0, 4.0]),
+    }
+    _, _, g = overestimation.curves(logged, 0.5, 1000, 1000, time_limit=10)
+    cut = [(1 - 0.5**k) / 0.5 for k in (10, 9, 8)]  # the returns from its first 3 states
+    ended = [(1 - 0.5**k) / 0.5 for k in (4, 3, 2, 1)]  # every state of the one that ended
+    assert g[0] == pytest.approx((sum(cut) + sum(ended)) / 7)
+
+
 learning = importlib.import_module("benchmarks.learning")
 throughput = importlib.import_module("benchmarks.throughput")
 
