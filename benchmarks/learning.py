@@ -41,10 +41,10 @@ SCRIPTS = ["dqn.py", "double_dqn.py", "ddpg.py", "td3.py", "sac_continuous.py", 
 # over episodes, where ours is over seeds.
 REFERENCES = {
     ("dqn.py", "CartPole-v1"): ("500.0 ± 0.0", "50k", "SB3 RL Zoo, huggingface.co/sb3/dqn-CartPole-v1 (256-256 net)"),
-    ("ddpg.py", "Pendulum-v1"): ("−189.8 ± 112.8", "20k", "SB3 RL Zoo, huggingface.co/qgallouedec/ddpg-Pendulum-v1"),
-    ("td3.py", "Pendulum-v1"): ("−196.0 ± 119.0", "20k", "SB3 RL Zoo, huggingface.co/sb3/td3-Pendulum-v1"),
+    ("ddpg.py", "Pendulum-v1"): ("-189.8 ± 112.8", "20k", "SB3 RL Zoo, huggingface.co/qgallouedec/ddpg-Pendulum-v1"),
+    ("td3.py", "Pendulum-v1"): ("-196.0 ± 119.0", "20k", "SB3 RL Zoo, huggingface.co/sb3/td3-Pendulum-v1"),
     ("sac_continuous.py", "Pendulum-v1"): (
-        "−184.4 ± 106.9",
+        "-184.4 ± 106.9",
         "20k",
         "SB3 RL Zoo, huggingface.co/qgallouedec/sac-Pendulum-v1",
     ),
