@@ -1,5 +1,5 @@
-"""ddpg.py and td3.py on their own: the targets (7.9) and (7.13)-(7.15), the actor, the delay; and truncation in
-every actor-critic script."""
+"""ddpg.py and td3.py on their own: the targets (7.9) and (7.13)-(7.15), the actor, the delay; and, for every
+actor-critic script, truncation and the refusal of its own bad settings."""
 
 import importlib
 
@@ -134,7 +134,15 @@ def test_time_limit_is_bootstrapped_not_terminal(script, extra, tmp_path):
         ("td3.py", ["--policy-noise", "-1"]),
         ("td3.py", ["--noise-clip", "nan"]),
         ("td3.py", ["--exploration-noise", "inf"]),
+        ("sac_continuous.py", ["--alpha", "-0.1"]),
+        ("sac_continuous.py", ["--alpha", "nan"]),
+        ("sac_continuous.py", ["--policy-frequency", "0"]),
+        ("sac_continuous.py", ["--target-network-frequency", "-1"]),
+        ("sac_discrete.py", ["--update-frequency", "0"]),
+        ("sac_discrete.py", ["--target-network-frequency", "0"]),
+        ("sac_discrete.py", ["--target-entropy-scale", "1"]),
+        ("sac_discrete.py", ["--target-entropy-scale", "-0.5"]),
     ],
 )
-def test_bad_noise_or_delay_is_refused(script, args, tmp_path, monkeypatch, capsys):
+def test_bad_algorithm_settings_are_refused(script, args, tmp_path, monkeypatch, capsys):
     assert args[0] in refused_in_process(script, args, tmp_path, monkeypatch, capsys)

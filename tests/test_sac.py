@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import SPECS, count_calls, refused_in_process, run, scalars
+from conftest import SPECS, count_calls, run, scalars
 
 sac_continuous = importlib.import_module("sac_continuous")
 sac_discrete = importlib.import_module("sac_discrete")
@@ -178,20 +178,3 @@ def test_discrete_schedule_of_updates_and_targets(in_process, monkeypatch):
     n_updates = 1500 // 4 - 498 // 4
     assert events.count("c") == 2 * n_updates and events.count("a") == n_updates
     assert events.count("t") == 2 * 4
-
-
-@pytest.mark.parametrize(
-    "script, args",
-    [
-        ("sac_continuous.py", ["--alpha", "-0.1"]),
-        ("sac_continuous.py", ["--alpha", "nan"]),
-        ("sac_continuous.py", ["--policy-frequency", "0"]),
-        ("sac_continuous.py", ["--target-network-frequency", "-1"]),
-        ("sac_discrete.py", ["--update-frequency", "0"]),
-        ("sac_discrete.py", ["--target-network-frequency", "0"]),
-        ("sac_discrete.py", ["--target-entropy-scale", "1"]),
-        ("sac_discrete.py", ["--target-entropy-scale", "-0.5"]),
-    ],
-)
-def test_bad_sac_settings_are_refused(script, args, tmp_path, monkeypatch, capsys):
-    assert args[0] in refused_in_process(script, args, tmp_path, monkeypatch, capsys)
