@@ -3,14 +3,16 @@
 import glob
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RUNNING = set()  # the scripts running now, so that an interrupt reaches them however it was sent
 RESULTS = os.path.join(ROOT, "benchmarks", "results")
 RUNS = os.path.join(RESULTS, "runs")  # one folder per finished run, shared by the benchmarks (not committed)
 
@@ -47,8 +49,14 @@ def run_script(script: str, args: list, workdir: str) -> dict:
     # floating-point sums changes with the thread count).
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
     with open(os.path.join(workdir, "stdout.txt"), "w") as out, open(os.path.join(workdir, "stderr.txt"), "w") as err:
-        command = [sys.executable, os.path.join(ROOT, script), *args]
-        proc = subprocess.run(command, cwd=workdir, stdout=out, stderr=err, env=env)
+        proc = subprocess.Popen(
+            [sys.executable, os.path.join(ROOT, script), *args], cwd=workdir, stdout=out, stderr=err, env=env
+        )
+        RUNNING.add(proc)
+        try:
+            proc.wait()
+        finally:
+            RUNNING.discard(proc)
     if proc.returncode == 130:
         raise KeyboardInterrupt
     if proc.returncode != 0:
@@ -80,10 +88,19 @@ def run_all(function, items, jobs: int) -> list:
     """[function(item) for item in items], `jobs` at a time; on Ctrl-C no new run starts, the finished ones are
     kept on disk, and the benchmark exits 130."""
     pool = ThreadPoolExecutor(jobs)
+    futures = [pool.submit(function, item) for item in items]
     try:
-        results = list(pool.map(function, items))
+        while wait(futures, timeout=0.5).not_done:  # short waits, so that a Ctrl-C is seen at once
+            pass
+        results = [future.result() for future in futures]
     except KeyboardInterrupt:
-        pool.shutdown(wait=True, cancel_futures=True)  # the running scripts got the Ctrl-C too and stop cleanly
+        deadline = time.time() + 5  # a Ctrl-C at a terminal reached the scripts too; a signal to this process alone not
+        for proc in list(RUNNING):
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.time()))
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGINT)  # each script stops cleanly after its current step
+        pool.shutdown(wait=True, cancel_futures=True)
         print("interrupted: the finished runs are kept; the same command goes on from there", file=sys.stderr)
         sys.exit(130)
     pool.shutdown()
