@@ -330,8 +330,9 @@ def main() -> None:
     actor_target.load_state_dict(actor.state_dict())
     qf1_target = QNetwork(obs_shape, action_space.shape).to(device)
     qf1_target.load_state_dict(qf1.state_dict())
-    q_optimizer = torch.optim.Adam(qf1.parameters(), lr=args.learning_rate)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate)
+    # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
+    q_optimizer = torch.optim.Adam(qf1.parameters(), lr=args.learning_rate, fused=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.learning_rate, fused=True)
     rb = ReplayBuffer(
         args.buffer_size, envs.single_observation_space, action_space.shape, np.float32, device, args.seed
     )

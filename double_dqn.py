@@ -318,7 +318,8 @@ def main() -> None:
             fail(f"--load-model: {args.load_model} does not fit this network ({str(e).splitlines()[0]})")
     target_network = QNetwork(envs.single_observation_space.shape, envs.single_action_space.n).to(device)
     target_network.load_state_dict(q_network.state_dict())
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate)
+    # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
     rb = ReplayBuffer(args.buffer_size, envs.single_observation_space, (), np.int64, device, args.seed)
 
     if args.track:

@@ -397,10 +397,11 @@ def main() -> None:
     qf1_target.load_state_dict(qf1.state_dict())
     qf2_target = QNetwork(obs_shape, action_space.shape).to(device)
     qf2_target.load_state_dict(qf2.state_dict())
-    q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
+    # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
+    q_optimizer = torch.optim.Adam([*qf1.parameters(), *qf2.parameters()], lr=args.q_lr, fused=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, fused=True)
     target_entropy = -float(np.prod(action_space.shape))  # the heuristic of Haarnoja et al. 2018b: -dim(A)
-    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.q_lr)
+    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.q_lr, fused=True)
     alpha = log_alpha.exp().detach() if args.autotune else torch.tensor(args.alpha, device=device)
     rb = ReplayBuffer(
         args.buffer_size, envs.single_observation_space, action_space.shape, np.float32, device, args.seed
