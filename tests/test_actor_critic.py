@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import SPECS, count_calls, refused_in_process, run, scalars
+from conftest import SPECS, count_calls, run, scalars
 
 ddpg = importlib.import_module("ddpg")
 td3 = importlib.import_module("td3")
@@ -124,25 +124,3 @@ def test_time_limit_is_bootstrapped_not_terminal(script, extra, tmp_path):
     p = run(script, "--env-id", SPECS[script].env("ConstantReward"), *(args + extra).split(), cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert scalars(tmp_path)["losses/qf1_values"][-1][1] == pytest.approx(10.0, abs=0.5)
-
-
-@pytest.mark.parametrize(
-    "script, args",
-    [
-        ("ddpg.py", ["--exploration-noise", "-0.1"]),
-        ("ddpg.py", ["--policy-frequency", "0"]),
-        ("td3.py", ["--policy-noise", "-1"]),
-        ("td3.py", ["--noise-clip", "nan"]),
-        ("td3.py", ["--exploration-noise", "inf"]),
-        ("sac_continuous.py", ["--alpha", "-0.1"]),
-        ("sac_continuous.py", ["--alpha", "nan"]),
-        ("sac_continuous.py", ["--policy-frequency", "0"]),
-        ("sac_continuous.py", ["--target-network-frequency", "-1"]),
-        ("sac_discrete.py", ["--update-frequency", "0"]),
-        ("sac_discrete.py", ["--target-network-frequency", "0"]),
-        ("sac_discrete.py", ["--target-entropy-scale", "1"]),
-        ("sac_discrete.py", ["--target-entropy-scale", "-0.5"]),
-    ],
-)
-def test_bad_algorithm_settings_are_refused(script, args, tmp_path, monkeypatch, capsys):
-    assert args[0] in refused_in_process(script, args, tmp_path, monkeypatch, capsys)

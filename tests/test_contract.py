@@ -123,6 +123,33 @@ def test_bad_input_is_refused_with_one_line(script, args, names, tmp_path, monke
     assert names in refused_in_process(script, args, tmp_path, monkeypatch, capsys)
 
 
+@pytest.mark.parametrize(
+    "script, args",
+    [
+        ("dqn.py", ["--start-e", "1.5"]),
+        ("dqn.py", ["--end-e", "-0.1"]),
+        ("dqn.py", ["--exploration-fraction", "0"]),
+        ("dqn.py", ["--train-frequency", "0"]),
+        ("double_dqn.py", ["--target-network-frequency", "0"]),
+        ("ddpg.py", ["--exploration-noise", "-0.1"]),
+        ("ddpg.py", ["--policy-frequency", "0"]),
+        ("td3.py", ["--policy-noise", "-1"]),
+        ("td3.py", ["--noise-clip", "nan"]),
+        ("td3.py", ["--exploration-noise", "inf"]),
+        ("sac_continuous.py", ["--alpha", "-0.1"]),
+        ("sac_continuous.py", ["--alpha", "nan"]),
+        ("sac_continuous.py", ["--policy-frequency", "0"]),
+        ("sac_continuous.py", ["--target-network-frequency", "-1"]),
+        ("sac_discrete.py", ["--update-frequency", "0"]),
+        ("sac_discrete.py", ["--target-network-frequency", "0"]),
+        ("sac_discrete.py", ["--target-entropy-scale", "1"]),
+        ("sac_discrete.py", ["--target-entropy-scale", "-0.5"]),
+    ],
+)
+def test_bad_algorithm_settings_are_refused(script, args, tmp_path, monkeypatch, capsys):
+    assert args[0] in refused_in_process(script, args, tmp_path, monkeypatch, capsys)
+
+
 @pytest.mark.parametrize("value", ["0", "-1e-3", "nan", "inf"])
 def test_bad_learning_rate_is_refused(script, value, tmp_path, monkeypatch, capsys):
     for flag in SPECS[script].learning_rates:
