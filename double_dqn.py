@@ -70,8 +70,10 @@ class Args:
     """the mini-batch size sampled from the replay buffer"""
     learning_starts: int = 1_000
     """environment steps before the first gradient step"""
-    learning_rate: float = 1e-3
-    """the learning rate of the Adam optimizer"""
+    learning_rate: float = 2e-3
+    """the learning rate of the Adam optimizer (its starting value with --anneal-lr)"""
+    anneal_lr: bool = True
+    """decay the learning rate linearly from `learning-rate` to 0 over `total-timesteps`"""
     target_network_frequency: int = 250
     """environment steps between target network updates"""
     train_frequency: int = 4
@@ -379,6 +381,8 @@ def main() -> None:
                 writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
         if global_step > args.learning_starts:
+            if args.anneal_lr:  # large steps while Q is far from its targets, ever smaller ones as the policy settles
+                optimizer.param_groups[0]["lr"] = args.learning_rate * (1.0 - global_step / args.total_timesteps)
             for _ in range(crossed(global_step, args.num_envs, args.train_frequency)):
                 data = rb.sample(args.batch_size)
                 target = td_target(q_network, target_network, data.rewards, data.next_obs, data.terminated, args.gamma)
@@ -394,6 +398,7 @@ def main() -> None:
                     writer.add_scalar("losses/td_loss", loss.item(), global_step)
                     writer.add_scalar("losses/q_values", q_value.mean().item(), global_step)
                     writer.add_scalar("charts/epsilon", epsilon, global_step)
+                    writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
                     writer.add_scalar("charts/SPS", int(global_step / (time.time() - start_time)), global_step)
             if crossed(global_step, args.num_envs, args.target_network_frequency):
                 update_target(target_network, q_network, args.tau)

@@ -33,7 +33,7 @@ DQN_TINY = "--total-timesteps 1500 --learning-starts 500 --train-frequency 2 --t
 ACTOR_CRITIC_TINY = "--total-timesteps 600 --learning-starts 200"
 # The same 1500 steps for discrete SAC: 500 updates of critics, actor and alpha, 10 target updates.
 SAC_DISCRETE_TINY = "--total-timesteps 1500 --learning-starts 500 --update-frequency 2 --target-network-frequency 100"
-DQN_TAGS = {"losses/td_loss", "losses/q_values", "charts/epsilon"}
+DQN_TAGS = {"losses/td_loss", "losses/q_values", "charts/epsilon", "charts/learning_rate"}
 DDPG_TAGS = {"losses/qf1_loss", "losses/qf1_values", "losses/actor_loss"}
 TWIN_TAGS = DDPG_TAGS | {"losses/qf2_loss", "losses/qf2_values"}
 SAC_TAGS = TWIN_TAGS | {"losses/alpha", "losses/alpha_loss"}

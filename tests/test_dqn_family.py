@@ -4,7 +4,7 @@ import importlib
 
 import pytest
 import torch
-from conftest import run, scalars
+from conftest import SPECS, run, scalars
 
 dqn = importlib.import_module("dqn")
 double_dqn = importlib.import_module("double_dqn")
@@ -49,6 +49,15 @@ def test_time_limit_is_bootstrapped_not_terminal(script, num_envs, tmp_path):
     assert p.returncode == 0, p.stderr
     final_q = scalars(tmp_path)["losses/q_values"][-1][1]
     assert final_q == pytest.approx(10.0, abs=0.5)
+
+
+@pytest.mark.parametrize("script", ["dqn.py", "double_dqn.py"])
+def test_learning_rate_decays_linearly_to_zero(script, in_process, tmp_path):
+    in_process(importlib.import_module(script[: -len(".py")]), [*SPECS[script].tiny, "--learning-rate", "1e-3"])
+    logged = scalars(tmp_path)["charts/learning_rate"]
+    assert len(logged) >= 4
+    for step, lr in logged:
+        assert lr == pytest.approx(1e-3 * (1 - step / 1500), rel=1e-5)  # DQN_TINY's budget is 1500 steps
 
 
 def test_epsilon_decays_linearly_then_stays():
