@@ -57,7 +57,7 @@ DQN_HP = dict(
     gamma=0.99, learning_rate=2.5e-4,
 )  # fmt: skip
 DQN_OWN = ["--train-frequency", "10", "--target-network-frequency", "500", "--end-e", "0.05"]
-DQN_OWN += ["--exploration-fraction", "0.5", "--learning-rate", "2.5e-4"]
+DQN_OWN += ["--exploration-fraction", "0.5", "--learning-rate", "2.5e-4", "--no-anneal-lr"]  # SB3: a constant rate
 AC_HP = dict(
     env_id="Pendulum-v1", total_timesteps=3_000, learning_starts=1_000, batch_size=256, buffer_size=1_000_000,
     gamma=0.98, learning_rate=1e-3,
