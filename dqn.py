@@ -7,6 +7,7 @@ Q-network regresses on targets computed by a periodically copied target network 
 
     python dqn.py                      # CartPole-v1, 100k steps, a few minutes on a laptop CPU
     python dqn.py --env-id Acrobot-v1 --total-timesteps 200000
+    python dqn.py --env-id ALE/Breakout-v5 ...  # Atari: see the README for its settings
     tensorboard --logdir runs
 """
 
@@ -55,7 +56,7 @@ class Args:
     """episodes of the final greedy evaluation (0 skips it)"""
 
     env_id: str = "CartPole-v1"
-    """the id of the environment (any registered id, including `module:EnvName-v0`)"""
+    """the id of the environment (any registered id, including `module:EnvName-v0` and Atari's `ALE/Pong-v5`)"""
     total_timesteps: int = 100_000
     """environment steps of training, all environments together"""
     num_envs: int = 1
@@ -126,14 +127,72 @@ def check_args(args: Args) -> None:
             fail("--track needs wandb: pip install -r requirements-track.txt")
 
 
-def make_env(env_id: str, seed: int, video_folder: Optional[str] = None):
+FRAME_STACK = 4  # an Atari state is the last 4 frames (the remark in 7.2.4)
+
+
+def is_atari(env_id: str) -> bool:
+    """Whether env_id is an Arcade Learning Environment game; ale-py registers them when imported."""
+    if env_id not in gym.registry:
+        try:
+            import ale_py
+
+            gym.register_envs(ale_py)
+        except ImportError:
+            if env_id.startswith("ALE/") or "NoFrameskip" in env_id:
+                fail(f"{env_id} is an Atari game, which needs ale-py: pip install -r requirements-atari.txt")
+    return env_id in gym.registry and str(gym.registry[env_id].entry_point).startswith("ale_py")
+
+
+class AtariLives(gym.Wrapper):
+    """Atari's lives as the DQN papers train with them (Mnih et al. 2015): FIRE is pressed for the games that wait
+    for it at the start of each life, and with `episodic` (training only) a lost life ends the agent's episode
+    (terminated) while the game goes on, so the values learned count one life's rewards."""
+
+    def __init__(self, env, episodic: bool):
+        super().__init__(env)
+        self.episodic, self.lives, self.game_over, self.last = episodic, 0, True, None
+        self.fire = env.unwrapped.get_action_meanings()[1] == "FIRE"
+
+    def reset(self, **kwargs):
+        if self.game_over:
+            obs, info = self.env.reset(**kwargs)
+        else:  # the agent's episode was one life: the game goes on from where it stands
+            obs, info = self.last
+        if self.fire:
+            obs, _, _, _, info = self.env.step(1)
+        self.lives = self.env.unwrapped.ale.lives()
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.game_over = terminated or truncated
+        lives = self.env.unwrapped.ale.lives()
+        lost, self.lives = lives < self.lives and not self.game_over, lives
+        if lost and self.episodic:
+            self.last, terminated = (obs, info), True
+        elif lost and self.fire:
+            obs, more, terminated, truncated, info = self.env.step(1)
+            reward, self.game_over = reward + more, terminated or truncated
+        return obs, reward, terminated, truncated, info
+
+
+def make_env(env_id: str, seed: int, video_folder: Optional[str] = None, training: bool = True):
     def thunk():
+        atari = is_atari(env_id)
+        kwargs = {"frameskip": 1} if atari else {}  # AtariPreprocessing skips the frames itself
         if video_folder is not None:
-            env = gym.make(env_id, render_mode="rgb_array")
+            env = gym.make(env_id, render_mode="rgb_array", **kwargs)
             env = gym.wrappers.RecordVideo(env, video_folder)
         else:
-            env = gym.make(env_id)
-        env = gym.wrappers.RecordEpisodeStatistics(env)
+            env = gym.make(env_id, **kwargs)
+        if atari:  # Mnih et al. 2015: up to 30 no-ops at the start, one action per 4 frames, 84x84 grayscale
+            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84)
+        env = gym.wrappers.RecordEpisodeStatistics(env)  # the game's own score and length, whatever follows
+        if atari:
+            env = AtariLives(env, episodic=training)
+            if training:  # rewards clipped to [-1, 1]: the sign of Atari's integer rewards, one scale for all games
+                env = gym.wrappers.ClipReward(env, -1, 1)
+            env = gym.wrappers.FrameStackObservation(env, FRAME_STACK)  # at a reset: the first frame 4 times
         env.action_space.seed(seed)
         return env
 
@@ -161,6 +220,12 @@ def make_envs(args: Args, video_folder: Optional[str]):
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         envs.close()
         fail(f"{args.exp_name} needs a Box observation space, {args.env_id} has {envs.single_observation_space}")
+    if len(envs.single_observation_space.shape) == 3 and min(envs.single_observation_space.shape[1:]) < 36:
+        envs.close()  # the smallest image that the three convolutions of the Nature DQN CNN fit
+        fail(
+            f"{args.exp_name} reads 3-D observations as (frames, height, width) images of at least 36x36 for its CNN, "
+            f"{args.env_id} has shape {envs.single_observation_space.shape}"
+        )
     envs.action_space.seed(args.seed)
     try:
         obs, _ = envs.reset(seed=args.seed)  # env i is seeded with seed + i
@@ -179,35 +244,70 @@ class Batch(NamedTuple):
 
 
 class ReplayBuffer:
-    """A FIFO ring of transitions in preallocated arrays, sampled uniformly (the remark in 7.2.2).
+    """A FIFO ring of environment steps in preallocated arrays, sampled uniformly (the remark in 7.2.2).
 
-    Only `terminated` is stored: a transition cut by a time limit bootstraps from its true next state.
+    Each observation is stored once. Row t holds, for every env, what its step t returned: the observation (of a
+    stack of frames only the newest, so a 4-frame Atari state costs one frame), the action and reward that led to
+    it, `terminated`, and how many steps into its episode it is. A transition is rows t-1 and t of one env, its
+    frame stacks rebuilt from the rows before. Only `terminated` is stored: a transition cut by a time limit
+    bootstraps from its true next state.
     """
 
-    def __init__(self, capacity, obs_space, action_shape, action_dtype, device, seed):
-        self.capacity, self.device, self.pos, self.size = capacity, device, 0, 0
-        self.obs = np.zeros((capacity, *obs_space.shape), dtype=obs_space.dtype)
-        self.next_obs = np.zeros((capacity, *obs_space.shape), dtype=obs_space.dtype)
-        self.actions = np.zeros((capacity, *action_shape), dtype=action_dtype)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.terminated = np.zeros(capacity, dtype=np.float32)
-        self.rng = np.random.default_rng(seed)
+    def __init__(self, capacity, obs_space, num_envs, action_dtype, device, seed, stack=1):
+        # capacity transitions in all, and the rows of frames that the oldest of them start from
+        self.rows, self.num_envs, self.stack, self.device = -(-capacity // num_envs) + stack, num_envs, stack, device
+        frame_shape = obs_space.shape[1:] if stack > 1 else obs_space.shape
+        self.frames = np.zeros((self.rows, num_envs, *frame_shape), dtype=obs_space.dtype)
+        self.actions = np.zeros((self.rows, num_envs), dtype=action_dtype)
+        self.rewards = np.zeros((self.rows, num_envs), dtype=np.float32)
+        self.terminated = np.zeros((self.rows, num_envs), dtype=np.float32)
+        self.steps = np.zeros((self.rows, num_envs), dtype=np.int32)  # into the episode; 0: its first observation
+        self.nbytes = sum(a.nbytes for a in (self.frames, self.actions, self.rewards, self.terminated, self.steps))
+        self.pos, self.filled, self.rng = 0, 0, np.random.default_rng(seed)
 
-    def add(self, obs, actions, rewards, next_obs, terminated, keep):
-        """Store transition i of each vector-env step for which keep[i] is true."""
-        for i in np.flatnonzero(keep):
-            self.obs[self.pos] = obs[i]
-            self.actions[self.pos] = actions[i]
-            self.rewards[self.pos] = rewards[i]
-            self.next_obs[self.pos] = next_obs[i]
-            self.terminated[self.pos] = terminated[i]
-            self.pos = (self.pos + 1) % self.capacity
-            self.size = min(self.size + 1, self.capacity)
+    def start(self, obs):
+        """Store the envs' first observations, those of their reset."""
+        self.add(0, 0.0, obs, 0.0, first=np.ones(self.num_envs, dtype=bool))
+
+    def add(self, actions, rewards, next_obs, terminated, first):
+        """Store one vector-env step; where first[i], the step only reset env i and next_obs[i] begins an episode."""
+        row = self.pos
+        self.frames[row] = next_obs[:, -1] if self.stack > 1 else next_obs
+        self.actions[row], self.rewards[row], self.terminated[row] = actions, rewards, terminated
+        self.steps[row] = np.where(first, 0, self.steps[row - 1] + 1)
+        self.pos, self.filled = (row + 1) % self.rows, min(self.filled + 1, self.rows)
 
     def sample(self, batch_size: int) -> Batch:
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        arrays = (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)
-        return Batch(*(torch.as_tensor(a[idx], device=self.device) for a in arrays))
+        def draw(n):  # rows that end a transition whose frames are all still kept: once full, not the oldest stack
+            rows = self.filled - 1 if self.filled < self.rows else self.rows - self.stack
+            return (self.pos - 1 - self.rng.integers(0, rows, n)) % self.rows, self.rng.integers(0, self.num_envs, n)
+
+        row, env = draw(batch_size)
+        while (first := self.steps[row, env] == 0).any():  # an episode's first row ends no transition: draw again
+            row[first], env[first] = draw(first.sum())
+        # rows row - stack .. row of the env, going back no further than the episode's first row, whose frame
+        # FrameStackObservation repeats at a reset; the first `stack` of them are obs, the last `stack` next_obs
+        back = np.minimum(np.arange(self.stack, -1, -1), self.steps[row, env][:, None])
+        frames = self.frames[(row[:, None] - back) % self.rows, env[:, None]]
+        obs, next_obs = (frames[:, :-1], frames[:, 1:]) if self.stack > 1 else (frames[:, 0], frames[:, 1])
+        arrays = (obs, self.actions[row, env], self.rewards[row, env], next_obs, self.terminated[row, env])
+        return Batch(*(torch.as_tensor(a, device=self.device) for a in arrays))
+
+
+def make_encoder(obs_shape) -> tuple:
+    """The network's body, observation -> features, and its number of features: for a stack of image frames
+    (frames, height, width) the Nature DQN CNN of Mnih et al. 2015, for a vector an MLP with layers 120 and 84."""
+    if len(obs_shape) != 3:
+        return nn.Sequential(
+            nn.Flatten(), nn.Linear(int(np.prod(obs_shape)), 120), nn.ReLU(), nn.Linear(120, 84), nn.ReLU()
+        ), 84
+    cnn = nn.Sequential(
+        nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(),
+    )  # fmt: skip
+    with torch.no_grad():
+        n = cnn(torch.zeros(1, *obs_shape)).shape[1]  # 64 * 7 * 7 for 84x84 frames
+    return nn.Sequential(cnn, nn.Linear(n, 512), nn.ReLU()), 512
 
 
 class QNetwork(nn.Module):
@@ -215,14 +315,12 @@ class QNetwork(nn.Module):
 
     def __init__(self, obs_shape, n_actions: int):
         super().__init__()
-        # The encoder maps an observation to features; an image encoder for Atari would take its place.
-        self.encoder = nn.Sequential(
-            nn.Flatten(), nn.Linear(int(np.prod(obs_shape)), 120), nn.ReLU(), nn.Linear(120, 84), nn.ReLU()
-        )
-        self.head = nn.Linear(84, n_actions)
+        self.pixels = len(obs_shape) == 3  # uint8 frames, scaled to [0, 1] here
+        self.encoder, features = make_encoder(obs_shape)
+        self.head = nn.Linear(features, n_actions)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.encoder(x.float()))
+        return self.head(self.encoder(x.float() / 255.0 if self.pixels else x.float()))
 
 
 def td_target(target_network, rewards, next_obs, terminated, gamma: float) -> torch.Tensor:
@@ -258,7 +356,7 @@ def crossed(step: int, advance: int, every: int) -> int:
 
 def evaluate(q_network, args: Args, device, video_folder: Optional[str], interrupted) -> list:
     """Episodic returns of the greedy policy argmax_a Q(s, a) on a fresh environment (until Ctrl-C)."""
-    env = make_env(args.env_id, args.seed + 10_000, video_folder)()
+    env = make_env(args.env_id, args.seed + 10_000, video_folder, training=False)()
     returns = []
     obs, _ = env.reset(seed=args.seed + 10_000)
     while len(returns) < args.eval_episodes and not interrupted:
@@ -301,7 +399,7 @@ class Progress:
 def main() -> None:
     args = tyro.cli(Args)
     check_args(args)
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
     envs, obs = make_envs(args, f"videos/{run_name}" if args.capture_video else None)
 
     random.seed(args.seed)
@@ -320,7 +418,10 @@ def main() -> None:
     target_network.load_state_dict(q_network.state_dict())
     # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
-    rb = ReplayBuffer(args.buffer_size, envs.single_observation_space, (), np.int64, device, args.seed)
+    stack = FRAME_STACK if is_atari(args.env_id) else 1
+    obs_space = envs.single_observation_space
+    rb = ReplayBuffer(args.buffer_size, obs_space, args.num_envs, np.int64, device, args.seed, stack)
+    rb.start(obs)
 
     if args.track:
         import wandb
@@ -354,6 +455,8 @@ def main() -> None:
     print(
         f"{args.exp_name}: {args.env_id}, {args.total_timesteps} steps, {device}, logs in runs/{run_name}", flush=True
     )
+    network = "Nature DQN CNN" if q_network.pixels else "MLP 120-84"
+    print(f"Q-network: {network}; replay buffer: {args.buffer_size} transitions, {rb.nbytes / 1e9:.2f} GB")
     while global_step < args.total_timesteps and not interrupted and not diverged:
         global_step += args.num_envs
         epsilon = linear_schedule(
@@ -367,9 +470,9 @@ def main() -> None:
             actions = np.where(explore, actions, greedy)
 
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
-        # With NEXT_STEP autoreset, a step of an env that had just finished only resets it: its
-        # (final obs -> first obs) "transition" crosses episodes and is never stored.
-        rb.add(obs, actions, rewards, next_obs, terminations, keep=~autoreset)
+        # With NEXT_STEP autoreset, a step of an env that had just finished only resets it: its observation
+        # begins an episode, and its (final obs -> first obs) "transition" crosses episodes and is never sampled.
+        rb.add(actions, rewards, next_obs, terminations, first=autoreset)
         autoreset = terminations | truncations
         obs = next_obs
         if "episode" in infos:
