@@ -369,7 +369,7 @@ class Progress:
 def main() -> None:
     args = tyro.cli(Args)
     check_args(args)
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = f"{args.env_id.replace('/', '-')}__{args.exp_name}__{args.seed}__{int(time.time())}"
     envs, obs = make_envs(args, f"videos/{run_name}" if args.capture_video else None)
 
     random.seed(args.seed)
