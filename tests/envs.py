@@ -42,5 +42,33 @@ class NanRewardBoxEnv(ConstantRewardBoxEnv):
     reward = float("nan")
 
 
-for env_class in (ConstantRewardEnv, ConstantRewardBoxEnv, NanRewardEnv, NanRewardBoxEnv):
+class FramesEnv(gym.Env):
+    """Small uint8 "frames" that number the steps of all its instances together (up to 65536), episodes of random
+    length ending in a terminal state: each frame, so each stack and each transition, differs from all others."""
+
+    observation_space = gym.spaces.Box(0, 255, shape=(2, 3), dtype=np.uint8)
+    action_space = gym.spaces.Discrete(3)
+    count = 0
+
+    def frame(self):
+        FramesEnv.count += 1
+        n = FramesEnv.count
+        return np.full((2, 3), n % 256, dtype=np.uint8) + np.arange(3, dtype=np.uint8) * np.uint8(n // 256 % 256)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.frame(), {}
+
+    def step(self, action):
+        return self.frame(), float(action), bool(self.np_random.random() < 0.1), False, {}
+
+
+class TinyImageEnv(ConstantRewardEnv):
+    """3-D observations too small for the Nature DQN CNN."""
+
+    observation_space = gym.spaces.Box(0, 255, shape=(4, 20, 20), dtype=np.uint8)
+
+
+for env_class in (TinyImageEnv, ConstantRewardEnv, ConstantRewardBoxEnv, NanRewardEnv, NanRewardBoxEnv):
     gym.register(env_class.__name__[: -len("Env")] + "-v0", entry_point=env_class, max_episode_steps=5)
+gym.register("Frames-v0", entry_point=FramesEnv, max_episode_steps=15)

@@ -77,3 +77,14 @@ def test_update_macs_by_hand():
     assert throughput.update_macs(throughput.CASES["td3.py"]) == int(
         (66560 + 8 * 66816 + (3 * 66560 + 2 * 66816) / 2) * 256
     )
+
+
+def test_a_run_with_other_flags_is_kept_apart():
+    common = importlib.import_module("benchmarks.common")
+    plain = common.workdir_of("dqn.py", "ALE/Pong-v5", 1, 1000)
+    assert plain.endswith("ALE_Pong-v5__dqn__1__1000")  # the defaults' runs keep their names
+    flagged = common.workdir_of("dqn.py", "ALE/Pong-v5", 1, 1000, ("--gamma", "0.99"))
+    assert flagged.startswith(plain + "__") and flagged == common.workdir_of(
+        "dqn.py", "ALE/Pong-v5", 1, 1000, ("--gamma", "0.99")
+    )
+    assert flagged != common.workdir_of("dqn.py", "ALE/Pong-v5", 1, 1000, ("--gamma", "0.9"))
