@@ -1,6 +1,7 @@
 """What the benchmarks share: run a script as a user would (resumably), and read back what it logged."""
 
 import glob
+import hashlib
 import json
 import os
 import signal
@@ -17,15 +18,19 @@ RESULTS = os.path.join(ROOT, "benchmarks", "results")
 RUNS = os.path.join(RESULTS, "runs")  # one folder per finished run, shared by the benchmarks (not committed)
 
 
-def workdir_of(script: str, env_id: str, seed: int, budget: int) -> str:
-    """Where the run of a script at its defaults on env_id, seed and budget lives."""
-    return os.path.join(RUNS, f"{env_id.replace('/', '_')}__{script[: -len('.py')]}__{seed}__{budget}")
+def workdir_of(script: str, env_id: str, seed: int, budget: int, flags: tuple = ()) -> str:
+    """Where the run of a script at its defaults (but for `flags`) on env_id, seed and budget lives."""
+    name = f"{env_id.replace('/', '_')}__{script[: -len('.py')]}__{seed}__{budget}"
+    if flags:  # other flags, another run
+        name += "__" + hashlib.sha1(" ".join(flags).encode()).hexdigest()[:8]
+    return os.path.join(RUNS, name)
 
 
-def default_run(script: str, env_id: str, seed: int, budget: int) -> dict:
-    """Train a script at its defaults on env_id for budget steps (one torch thread), or reuse the finished run."""
-    args = ["--env-id", env_id, "--seed", str(seed), "--total-timesteps", str(budget)]
-    return run_script(script, args, workdir_of(script, env_id, seed, budget))
+def default_run(script: str, env_id: str, seed: int, budget: int, flags: tuple = ()) -> dict:
+    """Train a script at its defaults, changed by `flags`, on env_id for budget steps (one torch thread), or reuse
+    the finished run."""
+    args = ["--env-id", env_id, "--seed", str(seed), "--total-timesteps", str(budget), *flags]
+    return run_script(script, args, workdir_of(script, env_id, seed, budget, flags))
 
 
 def run_script(script: str, args: list, workdir: str) -> dict:

@@ -3,7 +3,8 @@
 Runs every script at its defaults on its default environment for each seed (plus any `script:env:budget`
 given with --runs), one torch thread per run, and collects what each run logged. Writes, under
 benchmarks/results/:
-  learning.csv         script, env, seed, budget, final evaluation (mean return over 10 episodes), wall seconds
+  learning.csv         script, env, seed, budget, final evaluation (mean return over 10 episodes), wall seconds,
+                       the flags that changed the defaults
   learning.md          the README's results table: mean ± std over seeds, median wall time, the machine, and a
                        published reference figure with its source and budget
   curves/*.png         learning curves (episodic return of the training episodes against environment steps;
@@ -16,6 +17,8 @@ benchmark resumes; Ctrl-C stops it without losing finished runs.
     python benchmarks/learning.py                            # the six scripts, seeds 1-5, one run at a time
     python benchmarks/learning.py --jobs 2 --scripts td3.py sac_continuous.py
     python benchmarks/learning.py --runs td3.py:Hopper-v5:1000000 --seeds 1 2 3
+    python benchmarks/learning.py --scripts --seeds 1 --out-dir benchmarks/results/atari \
+        --runs "dqn.py:BreakoutNoFrameskip-v4:250000 --learning-rate 1e-4 --no-anneal-lr ..."
 """
 
 import csv
@@ -56,7 +59,8 @@ class Args:
     scripts: list[str] = field(default_factory=lambda: list(SCRIPTS))
     """the scripts to run at their defaults on their default environments"""
     runs: list[str] = field(default_factory=list)
-    """more runs as script:env:budget, e.g. td3.py:Hopper-v5:1000000"""
+    """more runs as script:env:budget, e.g. td3.py:Hopper-v5:1000000, each optionally followed by flags that
+    change the script's defaults (after a space, in the same argument)"""
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
     """the seeds of every script x env x budget"""
     jobs: int = 1
@@ -96,18 +100,19 @@ def curve(logged: dict, budget: int, bins: int = 40):
 
 def main() -> None:
     args = tyro.cli(Args)
-    groups = []  # (script, env, budget)
+    groups = []  # (script, env, budget, flags)
     for script in args.scripts:
         if script not in SCRIPTS:
             print(f"error: --scripts: {script!r} is not one of {', '.join(SCRIPTS)}", file=sys.stderr)
             sys.exit(2)
-        groups.append((script, *defaults(script)))
+        groups.append((script, *defaults(script), ()))
     for spec in args.runs:
-        parts = spec.rsplit(":", 2)
+        run, *flags = spec.split()
+        parts = run.rsplit(":", 2)
         if len(parts) != 3 or parts[0] not in SCRIPTS or not parts[2].isdigit() or int(parts[2]) <= 0:
             print(f"error: --runs: {spec!r} is not script:env:budget with one of the six scripts", file=sys.stderr)
             sys.exit(2)
-        groups.append((parts[0], parts[1], int(parts[2])))
+        groups.append((parts[0], parts[1], int(parts[2]), tuple(flags)))
     if args.jobs <= 0 or not args.seeds:
         print("error: --jobs must be positive and --seeds not empty", file=sys.stderr)
         sys.exit(2)
@@ -115,8 +120,8 @@ def main() -> None:
     done, start = [], time.time()
 
     def one(job):
-        (script, env_id, budget), seed = job
-        result = default_run(script, env_id, seed, budget)
+        (script, env_id, budget, flags), seed = job
+        result = default_run(script, env_id, seed, budget, flags)
         done.append(job)
         print(
             f"[{len(done)}/{len(jobs)}, {time.time() - start:.0f} s] {script} {env_id} {budget} seed {seed}: "
@@ -131,9 +136,9 @@ def main() -> None:
     os.makedirs(args.out_dir, exist_ok=True)
     with open(os.path.join(args.out_dir, "learning.csv"), "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["script", "env", "seed", "budget", "eval_mean_return", "wall_s"])
-        for ((script, env_id, budget), seed), result in finished.items():
-            writer.writerow([script, env_id, seed, budget, result["eval"], result["wall_s"]])
+        writer.writerow(["script", "env", "seed", "budget", "eval_mean_return", "wall_s", "flags"])
+        for ((script, env_id, budget, flags), seed), result in finished.items():
+            writer.writerow([script, env_id, seed, budget, result["eval"], result["wall_s"], " ".join(flags)])
 
     lines = [
         f"Measured on {machine()}; final evaluation of each seed's policy over 10 episodes; seeds {args.seeds}.",
@@ -141,16 +146,22 @@ def main() -> None:
         "| script | env | budget | final eval, mean ± std over seeds | per seed | median wall | reference |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for script, env_id, budget in groups:
-        results = [finished[(script, env_id, budget), seed] for seed in args.seeds]
+    notes = []
+    for script, env_id, budget, flags in groups:
+        results = [finished[(script, env_id, budget, flags), seed] for seed in args.seeds]
         evals = [r["eval"] for r in results]
         walls = [r["wall_s"] for r in results]
         figure, ref_budget, source = REFERENCES.get((script, env_id), ("—", "", "no published figure at this budget"))
         reference = f"{figure} ({ref_budget}, {source})" if ref_budget else f"— ({source})"
+        if flags:
+            notes.append(f"[{len(notes) + 1}] `{script} {' '.join(flags)}`")
+        label = f"`{script}` [{len(notes)}]" if flags else f"`{script}`"
         lines.append(
-            f"| `{script}` | {env_id} | {budget // 1000}k | {np.mean(evals):.1f} ± {np.std(evals):.1f} | "
+            f"| {label} | {env_id} | {budget // 1000}k | {np.mean(evals):.1f} ± {np.std(evals):.1f} | "
             f"{', '.join(f'{e:.1f}' for e in evals)} | {statistics.median(walls):.0f} s | {reference} |"
         )
+    if notes:
+        lines += ["", "With other flags than the defaults:", *(f"- {note}" for note in notes)]
     table = "\n".join(lines)
     print("\n" + table)
     with open(os.path.join(args.out_dir, "learning.md"), "w") as f:
@@ -160,11 +171,11 @@ def main() -> None:
     if plt is None:
         return
     os.makedirs(os.path.join(args.out_dir, "curves"), exist_ok=True)
-    for script, env_id, budget in groups:
+    for script, env_id, budget, flags in groups:
         per_seed = []
         for seed in args.seeds:
-            workdir = workdir_of(script, env_id, seed, budget)
-            x, y = curve(scalars(workdir, finished[(script, env_id, budget), seed]), budget)
+            workdir = workdir_of(script, env_id, seed, budget, flags)
+            x, y = curve(scalars(workdir, finished[(script, env_id, budget, flags), seed]), budget)
             per_seed.append(y)
         per_seed = np.array(per_seed)
         fig, ax = plt.subplots(figsize=(5, 3.2))
