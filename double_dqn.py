@@ -204,7 +204,7 @@ def make_envs(args: Args, video_folder: Optional[str]):
     try:
         envs = gym.vector.SyncVectorEnv(
             [make_env(args.env_id, args.seed + i, video_folder if i == 0 else None) for i in range(args.num_envs)],
-            # Gymnasium >= 1.0: an env that finished is reset by the *next* step() call; main() skips that step.
+            # Gymnasium >= 1.0: an env that finished is reset by the *next* step() call; no transition ends there.
             autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP,
         )
     except gym.error.DependencyNotInstalled as e:
