@@ -100,6 +100,8 @@ def check_args(args: Args) -> None:
     for name in ("learning_starts", "eval_episodes"):
         if getattr(args, name) < 0:
             fail(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    if args.buffer_size < 2 * args.num_envs:  # room for a transition of each env besides an episode's first row
+        fail(f"--buffer-size must be at least 2 * --num-envs = {2 * args.num_envs}, got {args.buffer_size}")
     if args.total_timesteps < 0 or (args.total_timesteps == 0 and args.load_model is None):
         fail(f"--total-timesteps must be positive (0 only with --load-model), got {args.total_timesteps}")
     if not 0.0 <= args.gamma <= 1.0:
@@ -144,35 +146,39 @@ def is_atari(env_id: str) -> bool:
 
 
 class AtariLives(gym.Wrapper):
-    """Atari's lives as the DQN papers train with them (Mnih et al. 2015): FIRE is pressed for the games that wait
-    for it at the start of each life, and with `episodic` (training only) a lost life ends the agent's episode
-    (terminated) while the game goes on, so the values learned count one life's rewards."""
+    """Atari's lives. With `episodic` (training only), a lost life ends the agent's episode (terminated) while the
+    game goes on, so the values learned count one life's rewards (Mnih et al. 2015). Games whose action 1 is FIRE
+    get it pressed at the start of each life (as OpenAI Baselines' and SB3's wrappers do): Breakout waits for it.
+    """
 
     def __init__(self, env, episodic: bool):
         super().__init__(env)
-        self.episodic, self.lives, self.game_over, self.last = episodic, 0, True, None
+        self.episodic, self.lives, self.life_lost, self.last = episodic, 0, False, None
         self.fire = env.unwrapped.get_action_meanings()[1] == "FIRE"
 
     def reset(self, **kwargs):
-        if self.game_over:
-            obs, info = self.env.reset(**kwargs)
-        else:  # the agent's episode was one life: the game goes on from where it stands
+        if self.life_lost:  # the agent's episode was one life: the game goes on from where it stands
             obs, info = self.last
+        else:
+            obs, info = self.env.reset(**kwargs)
+        self.life_lost = False
         if self.fire:
-            obs, _, _, _, info = self.env.step(1)
+            obs, _, terminated, truncated, info = self.env.step(1)
+            if terminated or truncated:  # the game ended on that press (its frame limit): a new game
+                obs, info = self.env.reset()
         self.lives = self.env.unwrapped.ale.lives()
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self.game_over = terminated or truncated
         lives = self.env.unwrapped.ale.lives()
-        lost, self.lives = lives < self.lives and not self.game_over, lives
+        lost = 0 < lives < self.lives and not (terminated or truncated)  # at 0 lives the game is ending anyway
+        self.lives = lives
         if lost and self.episodic:
-            self.last, terminated = (obs, info), True
+            self.life_lost, self.last, terminated = True, (obs, info), True
         elif lost and self.fire:
             obs, more, terminated, truncated, info = self.env.step(1)
-            reward, self.game_over = reward + more, terminated or truncated
+            reward += more
         return obs, reward, terminated, truncated, info
 
 
@@ -186,13 +192,15 @@ def make_env(env_id: str, seed: int, video_folder: Optional[str] = None, trainin
         else:
             env = gym.make(env_id, **kwargs)
         if atari:  # Mnih et al. 2015: up to 30 no-ops at the start, one action per 4 frames, 84x84 grayscale
-            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84)
-        env = gym.wrappers.RecordEpisodeStatistics(env)  # the game's own score and length, whatever follows
+            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84)  # (-v5: sticky)
+        # the game's own score, and its length in actions (FIRE presses included), whatever the wrappers below do
+        env = gym.wrappers.RecordEpisodeStatistics(env)
         if atari:
             env = AtariLives(env, episodic=training)
             if training:  # rewards clipped to [-1, 1]: the sign of Atari's integer rewards, one scale for all games
                 env = gym.wrappers.ClipReward(env, -1, 1)
-            env = gym.wrappers.FrameStackObservation(env, FRAME_STACK)  # at a reset: the first frame 4 times
+            # at a reset (in training, at each life) the stack is the first frame 4 times
+            env = gym.wrappers.FrameStackObservation(env, FRAME_STACK)
         env.action_space.seed(seed)
         return env
 
@@ -220,11 +228,12 @@ def make_envs(args: Args, video_folder: Optional[str]):
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         envs.close()
         fail(f"{args.exp_name} needs a Box observation space, {args.env_id} has {envs.single_observation_space}")
-    if len(envs.single_observation_space.shape) == 3 and min(envs.single_observation_space.shape[1:]) < 36:
-        envs.close()  # the smallest image that the three convolutions of the Nature DQN CNN fit
+    space = envs.single_observation_space
+    if len(space.shape) == 3 and (space.dtype != np.uint8 or min(space.shape[1:]) < 36):
+        envs.close()  # 36x36: the smallest image that the three convolutions of the Nature DQN CNN fit
         fail(
-            f"{args.exp_name} reads 3-D observations as (frames, height, width) images of at least 36x36 for its CNN, "
-            f"{args.env_id} has shape {envs.single_observation_space.shape}"
+            f"{args.exp_name} reads 3-D observations as uint8 (frames, height, width) images of at least 36x36 for "
+            f"its CNN, {args.env_id} has {space}"
         )
     envs.action_space.seed(args.seed)
     try:
@@ -254,8 +263,9 @@ class ReplayBuffer:
     """
 
     def __init__(self, capacity, obs_space, num_envs, action_dtype, device, seed, stack=1):
-        # capacity transitions in all, and the rows of frames that the oldest of them start from
-        self.rows, self.num_envs, self.stack, self.device = -(-capacity // num_envs) + stack, num_envs, stack, device
+        # capacity transitions in all, and `stack` rows more: the frames that the oldest of them start from
+        self.rows = math.ceil(capacity / num_envs) + stack
+        self.num_envs, self.stack, self.device = num_envs, stack, device
         frame_shape = obs_space.shape[1:] if stack > 1 else obs_space.shape
         self.frames = np.zeros((self.rows, num_envs, *frame_shape), dtype=obs_space.dtype)
         self.actions = np.zeros((self.rows, num_envs), dtype=action_dtype)
@@ -278,7 +288,7 @@ class ReplayBuffer:
         self.pos, self.filled = (row + 1) % self.rows, min(self.filled + 1, self.rows)
 
     def sample(self, batch_size: int) -> Batch:
-        def draw(n):  # rows that end a transition whose frames are all still kept: once full, not the oldest stack
+        def draw(n):  # the newest rows whose transitions reach back to no overwritten row, and an env for each
             rows = self.filled - 1 if self.filled < self.rows else self.rows - self.stack
             return (self.pos - 1 - self.rng.integers(0, rows, n)) % self.rows, self.rng.integers(0, self.num_envs, n)
 

@@ -130,6 +130,9 @@ def test_bad_input_is_refused_with_one_line(script, args, names, tmp_path, monke
         ("dqn.py", ["--end-e", "-0.1"]),
         ("dqn.py", ["--exploration-fraction", "0"]),
         ("dqn.py", ["--train-frequency", "0"]),
+        ("dqn.py", ["--buffer-size", "5", "--num-envs", "3"]),  # the step buffer needs 2 steps of each env
+        ("double_dqn.py", ["--buffer-size", "1"]),
+        ("sac_discrete.py", ["--buffer-size", "3", "--num-envs", "2"]),
         ("double_dqn.py", ["--target-network-frequency", "0"]),
         ("ddpg.py", ["--exploration-noise", "-0.1"]),
         ("ddpg.py", ["--policy-frequency", "0"]),
