@@ -217,7 +217,11 @@ def make_envs(args: Args, video_folder: Optional[str]):
         )
     except gym.error.DependencyNotInstalled as e:
         fail(f"{args.env_id} needs a package that is not installed: {e}")
-    except (gym.error.Error, ModuleNotFoundError, AttributeError) as e:
+    except ModuleNotFoundError as e:  # no such module in `module:EnvName-v0`, or a package the environment imports
+        if e.name is not None and e.name.split(".")[0] not in args.env_id:
+            fail(f"{args.env_id} needs a package that is not installed: {e}")
+        fail(f"unknown environment id {args.env_id!r} ({type(e).__name__}: {e})")
+    except (gym.error.Error, AttributeError) as e:
         fail(f"unknown environment id {args.env_id!r} ({type(e).__name__}: {e})")
     if not isinstance(envs.single_action_space, gym.spaces.Discrete):
         envs.close()

@@ -69,6 +69,20 @@ class TinyImageEnv(ConstantRewardEnv):
     observation_space = gym.spaces.Box(0, 255, shape=(4, 20, 20), dtype=np.uint8)
 
 
-for env_class in (TinyImageEnv, ConstantRewardEnv, ConstantRewardBoxEnv, NanRewardEnv, NanRewardBoxEnv):
+class NeedsAMissingPackageEnv(ConstantRewardEnv):
+    """An environment that imports a package which is not installed, as MuJoCo's import imageio."""
+
+    def __init__(self):
+        import a_package_that_is_not_installed  # noqa: F401
+
+
+for env_class in (
+    NeedsAMissingPackageEnv,
+    TinyImageEnv,
+    ConstantRewardEnv,
+    ConstantRewardBoxEnv,
+    NanRewardEnv,
+    NanRewardBoxEnv,
+):
     gym.register(env_class.__name__[: -len("Env")] + "-v0", entry_point=env_class, max_episode_steps=5)
 gym.register("Frames-v0", entry_point=FramesEnv, max_episode_steps=15)

@@ -103,6 +103,7 @@ def test_non_finite_loss_stops_the_run(script, tmp_path):
 BAD_INPUTS = [
     (["--env-id", "NoSuchEnv-v0"], "unknown environment"),
     (["--env-id", "no_such_module:Env-v0"], "unknown environment"),
+    (["--env-id", "tests.envs:NeedsAMissingPackage-v0"], "a_package_that_is_not_installed"),
     (["--total-timesteps", "-5"], "--total-timesteps"),
     (["--total-timesteps", "0"], "--total-timesteps"),
     (["--buffer-size", "0"], "--buffer-size"),
