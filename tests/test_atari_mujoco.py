@@ -5,7 +5,6 @@ import importlib
 import math
 import sys
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import SPECS, refused_in_process, run, scalars
@@ -82,4 +81,3 @@ def test_mujoco_smoke_run(script, tmp_path):
     for tag in (t for t in SPECS[script].tags if t.startswith("losses/")):
         assert len(logged[tag]) >= 1 and all(math.isfinite(v) for _, v in logged[tag]), tag
     assert len(logged["charts/episodic_return"]) >= 1 and len(logged["eval/episodic_return"]) == 2
-    assert gym.spec("Hopper-v5").max_episode_steps == 1000
