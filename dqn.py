@@ -229,6 +229,9 @@ def make_envs(args: Args, video_folder: Optional[str]):
             f"{args.exp_name} needs a Discrete action space, {args.env_id} has {envs.single_action_space}; "
             "for continuous actions use ddpg.py, td3.py or sac_continuous.py"
         )
+    if envs.single_action_space.start != 0:  # the network's output i is action i
+        envs.close()
+        fail(f"{args.exp_name} numbers actions from 0, {args.env_id} has {envs.single_action_space}")
     if not isinstance(envs.single_observation_space, gym.spaces.Box):
         envs.close()
         fail(f"{args.exp_name} needs a Box observation space, {args.env_id} has {envs.single_observation_space}")

@@ -69,6 +69,12 @@ class TinyImageEnv(ConstantRewardEnv):
     observation_space = gym.spaces.Box(0, 255, shape=(4, 20, 20), dtype=np.uint8)
 
 
+class ShiftedActionsEnv(ConstantRewardEnv):
+    """Discrete actions numbered from 1."""
+
+    action_space = gym.spaces.Discrete(2, start=1)
+
+
 class NeedsAMissingPackageEnv(ConstantRewardEnv):
     """An environment that imports a package which is not installed, as MuJoCo's import imageio."""
 
@@ -78,6 +84,7 @@ class NeedsAMissingPackageEnv(ConstantRewardEnv):
 
 for env_class in (
     NeedsAMissingPackageEnv,
+    ShiftedActionsEnv,
     TinyImageEnv,
     ConstantRewardEnv,
     ConstantRewardBoxEnv,

@@ -183,3 +183,9 @@ def test_wrong_action_space_is_refused_without_a_traceback(script, tmp_path):
     (line,) = p.stderr.strip().splitlines()
     assert line.startswith("error: ") and space in line and ".py" in line, line  # names the scripts that fit
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("script", [s for s in SCRIPTS if SPECS[s].discrete])
+def test_actions_not_numbered_from_0_are_refused(script, tmp_path, monkeypatch, capsys):
+    error = refused_in_process(script, ["--env-id", "tests.envs:ShiftedActions-v0"], tmp_path, monkeypatch, capsys)
+    assert "Discrete(2, start=1)" in error, error
