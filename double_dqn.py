@@ -427,14 +427,17 @@ def main() -> None:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
-    q_network = QNetwork(envs.single_observation_space.shape, envs.single_action_space.n).to(device)
+    n_actions = envs.single_action_space.n
+    q_network = QNetwork(envs.single_observation_space.shape, n_actions).to(device)
     if args.load_model is not None:
         try:
             q_network.load_state_dict(torch.load(args.load_model, map_location=device))
         except Exception as e:  # not a file of saved weights, or weights of another network
             fail(f"--load-model: {args.load_model} does not fit this network ({str(e).splitlines()[0]})")
-    target_network = QNetwork(envs.single_observation_space.shape, envs.single_action_space.n).to(device)
+    target_network = QNetwork(envs.single_observation_space.shape, n_actions).to(device)
     target_network.load_state_dict(q_network.state_dict())
+    if device.type == "cpu" and not q_network.pixels:
+        torch.set_num_threads(1)  # a 120-84 MLP's ops are too small to share out: a second thread only costs
     # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
     stack = FRAME_STACK if is_atari(args.env_id) else 1
@@ -481,8 +484,9 @@ def main() -> None:
         epsilon = linear_schedule(
             args.start_e, args.end_e, args.exploration_fraction * args.total_timesteps, global_step
         )
-        actions = envs.action_space.sample()
+        # epsilon-greedy: with probability epsilon a uniformly random action, else argmax_a Q(s, a)
         explore = rng.random(args.num_envs) < epsilon
+        actions = rng.integers(n_actions, size=args.num_envs)  # an order of magnitude cheaper than space.sample()
         if not explore.all():  # the network runs only when some env acts greedily
             with torch.inference_mode():
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
