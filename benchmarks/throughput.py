@@ -197,7 +197,8 @@ def main() -> None:
         print(rows[-1], flush=True)
     table = "\n".join(
         [
-            f"Measured on {cpu_model()}, {os.cpu_count()} cores, {threads} torch threads (both sides), CPU only; "
+            f"Measured on {cpu_model()}, {os.cpu_count()} cores, {threads} torch threads (SB3, and the scripts but for "
+            "the DQN family on a CPU, whose MLP runs on one thread), CPU only; "
             f"{args.pairs} interleaved pairs per script, medians; torch {torch.__version__}.",
             "",
             "| script | run | SPS | SB3 SPS | ratio (median of pairs) | update MACs | compute floor | time per update "
