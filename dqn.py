@@ -63,7 +63,7 @@ class Args:
     """the number of parallel environments"""
     buffer_size: int = 100_000
     """the replay buffer's capacity in transitions"""
-    gamma: float = 0.98
+    gamma: float = 0.99
     """the discount factor gamma"""
     tau: float = 1.0
     """target update rate: 1.0 copies the Q-network (the chapter's DQN), < 1 is a soft update (7.11)"""
