@@ -437,7 +437,7 @@ def main() -> None:
     target_network = QNetwork(envs.single_observation_space.shape, n_actions).to(device)
     target_network.load_state_dict(q_network.state_dict())
     if device.type == "cpu" and not q_network.pixels:
-        torch.set_num_threads(1)  # a 120-84 MLP's ops are too small to share out: a second thread only costs
+        torch.set_num_threads(1)  # a 120-84 MLP's ops are too small to split: more threads only add overhead
     # fused: Adam's step as one call over all the weight tensors instead of a dozen elementwise ops per tensor
     optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
     stack = FRAME_STACK if is_atari(args.env_id) else 1
