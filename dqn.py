@@ -5,7 +5,7 @@ Mnih et al., "Human-level control through deep reinforcement learning", Nature 2
 Fitted Q-iteration (7.1)-(7.2) made online: an epsilon-greedy agent fills a replay buffer, the
 Q-network regresses on targets computed by a periodically copied target network (7.4)-(7.5).
 
-    python dqn.py                      # CartPole-v1, 100k steps, a few minutes on a laptop CPU
+    python dqn.py                      # CartPole-v1, 50k steps, about a minute on a laptop CPU
     python dqn.py --env-id Acrobot-v1 --total-timesteps 200000
     python dqn.py --env-id ALE/Breakout-v5 ...  # Atari: see the README for its settings
     tensorboard --logdir runs
@@ -57,7 +57,7 @@ class Args:
 
     env_id: str = "CartPole-v1"
     """the id of the environment (any registered id, including `module:EnvName-v0` and Atari's `ALE/Pong-v5`)"""
-    total_timesteps: int = 100_000
+    total_timesteps: int = 50_000
     """environment steps of training, all environments together"""
     num_envs: int = 1
     """the number of parallel environments"""
@@ -77,7 +77,7 @@ class Args:
     """decay the learning rate linearly from `learning-rate` to 0 over `total-timesteps`"""
     target_network_frequency: int = 250
     """environment steps between target network updates"""
-    train_frequency: int = 4
+    train_frequency: int = 2
     """environment steps between gradient steps"""
     start_e: float = 1.0
     """the starting epsilon of epsilon-greedy exploration"""

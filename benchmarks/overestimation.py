@@ -9,7 +9,7 @@ value can exceed 1 / (1 - gamma): an estimate above that line is overestimation 
 7.2.6 explains the bias; benchmarks/maximization_bias.py shows it in isolation.
 
     pip install -r benchmarks/requirements-bench.txt
-    python benchmarks/overestimation.py                      # CartPole-v1, seeds 1-5, 100k steps each
+    python benchmarks/overestimation.py                      # CartPole-v1, seeds 1-5, the scripts' budget
     python benchmarks/overestimation.py --seeds 1 2 3 --jobs 2
 """
 
@@ -37,8 +37,8 @@ class Args:
     """an environment that pays the same reward at every step (the obtained return is computed from lengths)"""
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
     """the seeds, the same for both scripts"""
-    total_timesteps: int = 100_000
-    """the budget of every run"""
+    total_timesteps: int = importlib.import_module("dqn").Args.total_timesteps
+    """the budget of every run (the scripts' default, so that the learning benchmark's runs are reused)"""
     window: int = 5_000
     """environment steps per point of the comparison"""
     jobs: int = 1
