@@ -183,8 +183,9 @@ def main() -> None:
     checkpoints = Checkpoints(args, run_name, writer, progress, checkpointed, envs)
 
     global_step, updates, autoreset = 0, 0, np.zeros(args.num_envs, dtype=bool)
-    if checkpoint is not None:
-        global_step, updates, obs, autoreset = checkpoints.restore(checkpoint, obs)
+    if checkpoint is not None:  # --resume: the loop's variables, by name, as the checkpoint saved them
+        loop = checkpoints.restore(checkpoint, obs)
+        global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
     while global_step < args.total_timesteps and not interrupted and diverged is None:
         previous_step, global_step = global_step, min(global_step + args.num_envs, args.total_timesteps)
@@ -526,7 +527,7 @@ class Checkpoints:
         }
 
     def restore(self, checkpoint: dict, obs) -> tuple:
-        """Put the run back as it was saved; returns the loop's counters, in the order they were saved."""
+        """Put the run back as it was saved; returns the loop's variables (counters, observations), by name."""
         for name, part in self.parts.items():
             saved = checkpoint["parts"][name]
             if isinstance(part, torch.Tensor):
@@ -556,7 +557,7 @@ class Checkpoints:
             loop["obs"], loop["autoreset"] = obs, np.zeros_like(loop["autoreset"])
             if hasattr(self.parts["rb"], "start"):  # the Atari scripts' buffer of frame streams: new episodes begin
                 self.parts["rb"].start(obs)
-        return tuple(loop.values())
+        return loop
 
 
 def evaluate(args, policy, device, video_folder: Optional[str], seed: int, interrupted: list) -> list:

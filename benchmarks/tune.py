@@ -3,7 +3,9 @@
 Each trial runs the real script (a subprocess, one torch thread, as learning.py does) on the seeds in order; its
 value is the share of seeds whose final evaluation reaches the bar, ties broken by the interquartile mean of the
 final evaluations (it adds at most 0.01, less than one seed in a hundred). After each seed the share so far is
-reported, so Optuna's median pruner stops a trial whose first seeds already fail where others succeeded.
+reported, so Optuna's median pruner stops a trial whose first seeds already fail where others succeeded, and
+`--max-misses N` stops a trial as soon as more than N of its seeds miss the bar (with 20 seeds and a goal of 90 %:
+`--max-misses 2`), which it could then no longer reach.
 
 The study lives in a database: by default a SQLite file under benchmarks/results/tune/, or any URL Optuna accepts
 (postgresql://..., mysql://...), so that the same command on several machines runs trials of one study at once.
@@ -54,6 +56,8 @@ class Args:
     """the seeds every trial runs, in this order"""
     bar: Optional[float] = None
     """the final evaluation that counts as learning the task (known for CartPole-v1 and Pendulum-v1)"""
+    max_misses: Optional[int] = None
+    """stop a trial once more than this many of its seeds miss the bar (none: only the median pruner stops trials)"""
     trials: int = 30
     """the trials the study should hold when done, those of earlier runs of the command included"""
     n_jobs: int = 1
@@ -164,7 +168,8 @@ def main() -> None:
                 f"trial {trial.number} seed {seed}: {evals[-1]:.1f} ({hits}/{len(evals)} at the bar) {' '.join(flags)}"
             )
             trial.report(hits / len(evals), step=i)
-            if i + 1 < len(args.seeds) and trial.should_prune():
+            missed_too_often = args.max_misses is not None and len(evals) - hits > args.max_misses
+            if i + 1 < len(args.seeds) and (missed_too_often or trial.should_prune()):
                 raise optuna.TrialPruned()
         trial.set_user_attr("evals", evals)
         return value_of(evals, bar, floor)
