@@ -72,3 +72,21 @@ def test_a_tiny_study_runs_and_resumes_after_ctrl_c(tmp_path):
     assert states.count("COMPLETE") + states.count("PRUNED") == 6 and "RUNNING" not in states
     table = (tmp_path / "dqn__tests.envs_Bandit-v0.md").read_text()
     assert "| trial | seeds at the bar | IQM | flags |" in table and "--learning-rate" in table
+
+
+def test_max_misses_stops_a_trial_that_can_no_longer_reach_the_goal(tmp_path):
+    pytest.importorskip("optuna", reason="needs pip install -r benchmarks/requirements-bench.txt")
+    db = tmp_path / "study.db"
+    command = [
+        sys.executable, os.path.join(ROOT, "benchmarks", "tune.py"), "--script", "dqn.py",
+        "--env-id", "tests.envs:Bandit-v0", "--total-timesteps", "300", "--bar", "1e9", "--seeds", "1", "2", "3",
+        "--space", "learning-rate=log:1e-3:3e-3", "--trials", "2", "--max-misses", "0",
+        "--fixed=--learning-starts 100 --eval-episodes 1",
+        "--storage", f"sqlite:///{db}", "--out-dir", str(tmp_path),
+    ]  # fmt: skip
+    p = subprocess.run(command, env=dict(os.environ, BENCHMARK_RUNS=str(tmp_path / "runs")), capture_output=True,
+                       text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    # no return reaches the bar: each trial stops after its first seed, before the median pruner could act
+    assert trials(db) == ["PRUNED", "PRUNED"]
+    assert len(os.listdir(tmp_path / "runs")) == 2
