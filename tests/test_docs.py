@@ -1,5 +1,6 @@
-"""Every link and image of the README and the docs pages leads somewhere."""
+"""Every link and image of the README and the docs leads somewhere; the results they quote are the recorded ones."""
 
+import csv
 import glob
 import os
 import re
@@ -29,3 +30,21 @@ def test_every_relative_link_and_image_resolves():
             assert os.path.exists(resolved), f"{os.path.relpath(page, ROOT)}: {target} does not exist"
             if anchor and resolved.endswith(".md"):
                 assert anchor in anchors(resolved), f"{os.path.relpath(page, ROOT)}: no heading for #{anchor}"
+
+
+def test_each_page_quotes_the_recorded_final_evaluations():
+    with open(os.path.join(ROOT, "benchmarks", "results", "learning.csv")) as f:
+        rows = [row for row in csv.DictReader(f) if not row["flags"]]
+    quoted = 0
+    for page in glob.glob(os.path.join(ROOT, "docs", "*.md")):
+        with open(page) as f:
+            text = f.read()
+        for env, budget, seeds, values in re.findall(r"At the defaults on (\S+) \((\d+)k steps\), seeds 1–(\d+):.*?"
+                                                     r"per seed ([-\d., ]+?)\. ", text):  # fmt: skip
+            script = os.path.basename(page)[: -len(".md")] + ".py"
+            recorded = {int(r["seed"]): float(r["eval_mean_return"]) for r in rows
+                        if (r["script"], r["env"], r["budget"]) == (script, env, str(int(budget) * 1000))}  # fmt: skip
+            expected = [f"{recorded[seed]:.1f}" for seed in range(1, int(seeds) + 1)]
+            assert values.split(", ") == expected, f"{os.path.basename(page)}: per-seed results"
+            quoted += 1
+    assert quoted == 6  # every vector-observation script's page
