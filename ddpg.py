@@ -9,6 +9,8 @@ Where it departs from the chapter and the paper:
   decay, no batch normalization, Gaussian exploration noise instead of Ornstein-Uhlenbeck;
 - two hidden layers of 256 for every network and batches of 256 (Fujimoto et al.: 400 and 300, batches of 100);
 - the first `--learning-starts` steps act uniformly at random, to fill the replay buffer;
+- the exploration noise's sigma counts half-ranges of each action dimension ((7.12) has one sigma in action
+  units), and the noise comes from torch's generator, seeded with --seed, not from a stream of its own;
 - (1 - terminated) in every target: a true terminal state stops the bootstrap, a time limit does not (the chapter
   leaves terminal states out of its targets);
 - gamma 0.98 and a budget of 20k steps, sized for Pendulum-v1 (the papers: 0.99, 1M steps).
@@ -176,7 +178,7 @@ def update_target(target: nn.Module, online: nn.Module, tau: float) -> None:
 
 def main() -> None:
     args, run_name, checkpoint = parse_args(Args)  # with --resume: the checkpoint's arguments, run and contents
-    # independent random streams, all from the one seed: environments, evaluation, replay sampling, exploration
+    # independent random streams, all from the one seed: environments, evaluation, replay sampling, random warm-up
     env_seed, eval_seed, buffer_seed, explore_seed = spawn_seeds(args.seed, 4)
     envs, obs = make_envs(args, run_name, env_seed)
     device = start_torch(args)

@@ -54,7 +54,7 @@ class Args:
     num_envs: int = 1  # the number of parallel environments
     buffer_size: int = 1_000_000  # the replay buffer's capacity in transitions (a million: 7.08 GB of memory)
     gamma: float = 0.99  # the discount factor gamma
-    tau: float = 1.0  # target update rate: 1.0 copies the Q-network (the chapter's DQN), < 1 is a soft update (7.11)
+    tau: float = 1.0  # target update rate: 1.0 copies the Q-network (the chapter's DQN), < 1 mixes it in (7.11)
     target_network_frequency: int = 1000  # environment steps between target network updates
     batch_size: int = 32  # the mini-batch size sampled from the replay buffer
     start_e: float = 1.0  # the starting epsilon of epsilon-greedy exploration

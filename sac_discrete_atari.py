@@ -229,7 +229,7 @@ def update_target(target: nn.Module, online: nn.Module, tau: float) -> None:
 
 def main() -> None:
     args, run_name, checkpoint = parse_args(Args)  # with --resume: the checkpoint's arguments, run and contents
-    # independent random streams, all from the one seed: environments, evaluation, replay sampling, exploration
+    # independent random streams, all from the one seed: environments, evaluation, replay sampling, random warm-up
     env_seed, eval_seed, buffer_seed, explore_seed = spawn_seeds(args.seed, 4)
     envs, obs = make_envs(args, run_name, env_seed)
     device = start_torch(args)
