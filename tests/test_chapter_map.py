@@ -54,7 +54,7 @@ DDPG = {
     "actor loss": ["actor_loss"],
     "target update": ["update_target", "update_target(actor_target"],
     "overestimation fix": [],
-    "actions": ["gym.spaces.Box"],
+    "actions": ["isinstance(action_space, gym.spaces.Box)"],
 }
 TD3 = DDPG | {
     "networks": [*DDPG["networks"], "qf2_target = QNetwork"],
