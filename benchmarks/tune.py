@@ -34,7 +34,7 @@ import tyro
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the scripts, for their defaults
 from common import RESULTS, default_run, pyplot  # noqa: E402
-from learning import BARS, defaults, iqm  # noqa: E402
+from learning import BARS, defaults, iqm, wilson_ci  # noqa: E402
 
 # A return that counts as learning nothing, for the tie-break's scale (its IQM term runs from FLOORS to the bar).
 FLOORS = {"CartPole-v1": 0.0, "Pendulum-v1": -1600.0}
@@ -168,6 +168,7 @@ def main() -> None:
                 f"trial {trial.number} seed {seed}: {evals[-1]:.1f} ({hits}/{len(evals)} at the bar) {' '.join(flags)}"
             )
             trial.report(hits / len(evals), step=i)
+            trial.set_user_attr("evals", evals)  # so far: a stopped trial keeps what its seeds reached
             missed_too_often = args.max_misses is not None and len(evals) - hits > args.max_misses
             if i + 1 < len(args.seeds) and (missed_too_often or trial.should_prune()):
                 raise optuna.TrialPruned()
@@ -186,32 +187,53 @@ def main() -> None:
 
 
 def summarize(study, args, env_id, budget, bar, name) -> None:
-    """A table of the best trials, and Optuna's history and importance plots, under benchmarks/results/tune/."""
+    """A table of the best trials, and Optuna's history and importance plots, under benchmarks/results/tune/.
+
+    Trials stopped early count too: they are ranked, with the complete ones, by the lower end of the 95 % Wilson
+    interval of their share of seeds at the bar, so that 7 of 10 seeds ranks above 1 of 1 and below 18 of 20."""
     import optuna
 
-    complete = sorted(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)), key=lambda t: -t.value)
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)
+    finished = [t for t in study.get_trials(states=states) if t.user_attrs.get("evals")]
+    complete = [t for t in finished if t.state == optuna.trial.TrialState.COMPLETE]
+
+    def hits(t) -> int:
+        return sum(e >= bar for e in t.user_attrs["evals"])
+
+    finished.sort(key=lambda t: (-wilson_ci(hits(t), len(t.user_attrs["evals"]))[0], t.number))
     lines = [
         f"`{args.script}` on {env_id}, {budget // 1000}k steps, seeds {args.seeds}; bar {bar:g}. "
-        f"{len(complete)} trials complete, {len(study.get_trials(states=(optuna.trial.TrialState.PRUNED,)))} pruned.",
+        f"{len(complete)} trials complete, {len(finished) - len(complete)} stopped early.",
         "",
-        "| trial | seeds at the bar | IQM | flags |",
-        "| --- | --- | --- | --- |",
+        "| trial | seeds at the bar [95% CI] | IQM | per seed | flags |",
+        "| --- | --- | --- | --- | --- |",
     ]
-    for t in complete[:10]:
+    for t in finished[:10]:
         evals = t.user_attrs["evals"]
-        hits = sum(e >= bar for e in evals)
-        lines.append(f"| {t.number} | {hits}/{len(evals)} | {iqm(evals):.1f} | `{' '.join(flags_of(t.params))}` |")
+        low, high = wilson_ci(hits(t), len(evals))
+        stopped = "" if t.state == optuna.trial.TrialState.COMPLETE else ", stopped"
+        lines.append(
+            f"| {t.number} | {hits(t)}/{len(evals)} [{low:.0%}, {high:.0%}]{stopped} | {iqm(evals):.1f} | "
+            f"{', '.join(f'{e:.0f}' for e in evals)} | `{' '.join(flags_of(t.params))}` |"
+        )
     table = "\n".join(lines)
     print(table)
     with open(os.path.join(args.out_dir, f"{name}.md"), "w") as f:
         f.write(table + "\n")
     plt = pyplot("plots")
-    if plt is None or len(complete) < 2:
+    if plt is None or not finished:
         return
-    for kind, plot in (("history", optuna.visualization.matplotlib.plot_optimization_history),
-                       ("importances", optuna.visualization.matplotlib.plot_param_importances)):  # fmt: skip
+    plots = [("shares", optuna.visualization.matplotlib.plot_intermediate_values)]  # every trial's share, seed by seed
+    if len(complete) >= 2:
+        plots += [("history", optuna.visualization.matplotlib.plot_optimization_history),
+                  ("importances", optuna.visualization.matplotlib.plot_param_importances)]  # fmt: skip
+    for kind, plot in plots:
         try:
             axes = plot(study)
+            if kind == "shares":
+                axes.set(title=f"{name}, trial by trial", xlabel="seeds run - 1",
+                         ylabel="share at the bar so far")  # fmt: skip
+                axes.get_legend().remove()  # one line per trial: too many to name
             axes.figure.tight_layout()
             axes.figure.savefig(os.path.join(args.out_dir, f"{name}__{kind}.png"), dpi=100)
             plt.close(axes.figure)

@@ -71,7 +71,7 @@ def test_a_tiny_study_runs_and_resumes_after_ctrl_c(tmp_path):
     states = trials(db)
     assert states.count("COMPLETE") + states.count("PRUNED") == 6 and "RUNNING" not in states
     table = (tmp_path / "dqn__tests.envs_Bandit-v0.md").read_text()
-    assert "| trial | seeds at the bar | IQM | flags |" in table and "--learning-rate" in table
+    assert "| trial | seeds at the bar [95% CI] | IQM | per seed | flags |" in table and "--learning-rate" in table
 
 
 def test_max_misses_stops_a_trial_that_can_no_longer_reach_the_goal(tmp_path):
@@ -90,3 +90,5 @@ def test_max_misses_stops_a_trial_that_can_no_longer_reach_the_goal(tmp_path):
     # no return reaches the bar: each trial stops after its first seed, before the median pruner could act
     assert trials(db) == ["PRUNED", "PRUNED"]
     assert len(os.listdir(tmp_path / "runs")) == 2
+    table = (tmp_path / "dqn__tests.envs_Bandit-v0.md").read_text()  # the stopped trials are in the table
+    assert "0 trials complete, 2 stopped early" in table and table.count(", stopped |") == 2
