@@ -31,6 +31,7 @@ import pickle
 import random
 import signal
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, replace
@@ -272,7 +273,7 @@ def main() -> None:
         global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
         alpha = loop["alpha"]
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
-    while global_step < args.total_timesteps and not interrupted and diverged is None:
+    while global_step < args.total_timesteps and not interrupted.is_set() and diverged is None:
         previous_step, global_step = global_step, min(global_step + args.num_envs, args.total_timesteps)
         if global_step <= args.learning_starts:
             actions = rng.integers(n_actions, size=args.num_envs)
@@ -602,12 +603,12 @@ def log_episodes(writer, infos: dict, global_step: int, recent_returns: deque) -
         writer.add_scalar("charts/episodic_length", infos["episode"]["l"][i], global_step)
 
 
-def catch_ctrl_c() -> list:
-    """A list that Ctrl-C appends to, so that the loop stops after the current step; a second Ctrl-C stops at once."""
-    interrupted = []
+def catch_ctrl_c() -> threading.Event:
+    """An event that Ctrl-C sets, so that the loop stops after the current step; a second Ctrl-C stops at once."""
+    interrupted = threading.Event()
 
     def on_ctrl_c(signum, frame):
-        interrupted.append(signum)
+        interrupted.set()
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
     signal.signal(signal.SIGINT, on_ctrl_c)
@@ -651,9 +652,9 @@ class Checkpoints:
         self.args, self.run_name, self.writer, self.progress, self.parts = args, run_name, writer, progress, parts
         self.envs, self.path = envs, f"runs/{run_name}/checkpoint.pt"
 
-    def save(self, before: int, now: int, interrupted: list, **loop) -> None:
+    def save(self, before: int, now: int, interrupted: threading.Event, **loop) -> None:
         every = self.args.checkpoint_frequency
-        if every == 0 or not (crossed(before, now, every) or interrupted):
+        if every == 0 or not (crossed(before, now, every) or interrupted.is_set()):
             return
         self.writer.flush()  # what the run logged up to here is on disk before the checkpoint says so
         cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
@@ -723,13 +724,13 @@ class Checkpoints:
         return loop
 
 
-def evaluate(args, policy, device, video_folder: Optional[str], seed: int, interrupted: list) -> list:
+def evaluate(args, policy, device, video_folder: Optional[str], seed: int, interrupted: threading.Event) -> list:
     """Episodic returns of `policy` (a batch of observations -> a batch of actions) on a fresh environment that
     plays whole games and keeps their real score."""
     env = make_env(args.env_id, video_folder, training=False)()
     returns = []
     obs, _ = env.reset(seed=seed)
-    while len(returns) < args.eval_episodes and not interrupted:
+    while len(returns) < args.eval_episodes and not interrupted.is_set():
         with torch.no_grad():
             action = policy(torch.as_tensor(obs, device=device).unsqueeze(0))[0].cpu().numpy()
         obs, _, terminated, truncated, info = env.step(action)
@@ -754,15 +755,15 @@ def finish(args, run_name, envs, writer, progress, networks, policy, device, eva
         saved = {k: v.detach() if isinstance(v, torch.Tensor) else v.state_dict() for k, v in networks.items()}
         torch.save(saved, model_path)
         print(f"model saved to {model_path}")
-    if args.eval_episodes > 0 and not interrupted:
+    if args.eval_episodes > 0 and not interrupted.is_set():
         video_folder = f"videos/{run_name}/eval" if args.capture_video else None
         returns = evaluate(args, policy, device, video_folder, eval_seed, interrupted)
-        for i, episodic_return in enumerate(returns if not interrupted else []):
+        for i, episodic_return in enumerate(returns if not interrupted.is_set() else []):
             writer.add_scalar("eval/episodic_return", episodic_return, step + 1 + i)  # after the last training step
-        if not interrupted:
+        if not interrupted.is_set():
             print(f"eval: mean_return={np.mean(returns):.2f} std={np.std(returns):.2f} episodes={len(returns)}")
     writer.close()
-    if interrupted:
+    if interrupted.is_set():
         saved = f", model in {model_path}" if args.save_model else ""
         print(f"interrupted at step {step}: logs in runs/{run_name}{saved}", file=sys.stderr)
         sys.exit(130)
