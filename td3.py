@@ -233,10 +233,10 @@ def main() -> None:
             actions = actions.astype(action_space.dtype)
         else:
             with torch.no_grad():
-                action = actor(torch.as_tensor(obs, device=device))
+                mu = actor(torch.as_tensor(obs, device=device))
                 # (7.12) a = Clip_A[mu(s) + xi], xi ~ N(0, sigma^2), sigma = exploration_noise * half-range per dim
-                action += torch.randn_like(action) * actor.action_scale * args.exploration_noise
-                actions = action.clamp(actor.action_low, actor.action_high).cpu().numpy()
+                xi = torch.randn_like(mu) * actor.action_scale * args.exploration_noise
+                actions = (mu + xi).clamp(actor.action_low, actor.action_high).cpu().numpy()
 
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
         # NEXT_STEP autoreset: the step after an episode ended only resets that env; its "transition" from the last

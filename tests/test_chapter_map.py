@@ -47,7 +47,7 @@ DQN = {
 }
 DOUBLE_DQN = DQN | {"overestimation fix": ["q_network(next_obs).argmax"]}
 DDPG = {
-    "data": ["ReplayBuffer", "action += torch.randn_like(action)"],
+    "data": ["ReplayBuffer", "xi = torch.randn_like(mu)"],
     "networks": ["Actor", "QNetwork", "actor_target = Actor", "qf1_target = QNetwork"],
     "critic loss": ["critic_loss"],
     "target": ["critic_target"],
