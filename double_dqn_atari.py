@@ -8,6 +8,7 @@ action per 4 frames, 84x84 grayscale, a state of the last 4 frames for the Natur
 clipped to [-1, 1] and a lost life ending the episode. The returns logged and evaluated are the game's real score.
 
 Where it departs from the chapter and the paper (the settings are CleanRL's dqn_atari.py):
+- the Huber loss of the chapter's listing (7.2.5), not the square of (7.2) and (7.4) (Mnih et al. clip the error);
 - Adam at a fixed learning rate of 1e-4, not RMSProp at 2.5e-4;
 - epsilon falls from 1 to 0.01 (the paper: 0.1) over the first 10 % of the run, then stays;
 - learning starts after 80k steps (the paper: 50k), while epsilon is already falling;

@@ -2,15 +2,18 @@
 
 Chapter 7, "Deep RL I: Value-Based Methods", section 7.2, eq. (7.1)-(7.5); Mnih et al., Nature 2015. Fitted Q-
 iteration (7.1)-(7.2) made online: an epsilon-greedy agent fills a replay buffer, and the Q-network regresses on the
-targets of a periodically copied target network (7.4)-(7.5), with the Huber loss of the chapter's listing (7.2.5).
+targets of a periodically copied target network (7.4)-(7.5).
 
 Where it departs from the chapter and the paper:
+- the Huber loss of the chapter's listing (7.2.5), not the square of (7.2) and (7.4) (Mnih et al. clip the error);
 - Adam, its learning rate falling linearly from 2e-3 to 0 over the run (`--anneal-lr`), not RMSProp at a fixed rate;
 - epsilon falls from 1 to 0.02 (the chapter: 0.01; Mnih et al.: 0.1) over the first 10 % of the run, then stays;
 - the target network is copied every 250 environment steps (7.2.4 counts gradient steps; here 125 of them);
 - the final evaluation is fully greedy (Mnih et al. act with epsilon = 0.05 when they evaluate);
 - sized for CartPole: a 100k buffer, batches of 64, learning from step 1k, a gradient step every 2 steps (Mnih
-  et al.: 1M, 32, 50k, every 4); a stored `terminated` flag, not `done`, stops the bootstrap (a time limit does not);
+  et al.: 1M, 32, 50k, every 4);
+- (1 - terminated) in every target: a true terminal state stops the bootstrap, a time limit does not (the chapter
+  leaves terminal states out of its targets);
 - CleanRL's MLP with hidden layers of 120 and 84 for vector observations; frames and the Nature CNN are in
   the _atari version of this script.
 

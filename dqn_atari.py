@@ -2,12 +2,13 @@
 
 Chapter 7, "Deep RL I: Value-Based Methods", section 7.2, eq. (7.1)-(7.5); Mnih et al., Nature 2015. Fitted Q-
 iteration (7.1)-(7.2) made online: an epsilon-greedy agent fills a replay buffer, and the Q-network regresses on the
-targets of a periodically copied target network (7.4)-(7.5), with the Huber loss of the chapter's listing (7.2.5).
+targets of a periodically copied target network (7.4)-(7.5).
 The games are played as Mnih et al. play them (the remark on Atari states in 7.2.4): up to 30 no-ops at a reset, one
 action per 4 frames, 84x84 grayscale, a state of the last 4 frames for the Nature DQN CNN; in training only, rewards
 clipped to [-1, 1] and a lost life ending the episode. The returns logged and evaluated are the game's real score.
 
 Where it departs from the chapter and the paper (the settings are CleanRL's dqn_atari.py):
+- the Huber loss of the chapter's listing (7.2.5), not the square of (7.2) and (7.4) (Mnih et al. clip the error);
 - Adam at a fixed learning rate of 1e-4, not RMSProp at 2.5e-4;
 - epsilon falls from 1 to 0.01 (the paper: 0.1) over the first 10 % of the run, then stays;
 - learning starts after 80k steps (the paper: 50k), while epsilon is already falling;
