@@ -11,7 +11,9 @@ Where it departs from the chapter and the paper:
 - the target network is copied every 250 environment steps (7.2.4 counts gradient steps; here 125 of them);
 - the final evaluation is fully greedy (Mnih et al. act with epsilon = 0.05 when they evaluate);
 - sized for CartPole: a 100k buffer, batches of 64, learning from step 1k, a gradient step every 2 steps (Mnih
-  et al.: 1M, 32, 50k, every 4); a stored `terminated` flag, not `done`, stops the bootstrap (a time limit does not);
+  et al.: 1M, 32, 50k, every 4);
+- (1 - terminated) in every target: a true terminal state stops the bootstrap, a time limit does not (the chapter
+  leaves terminal states out of its targets);
 - CleanRL's MLP with hidden layers of 120 and 84 for vector observations; frames and the Nature CNN are in
   the _atari version of this script.
 
