@@ -4,6 +4,7 @@ import csv
 import glob
 import os
 import re
+import statistics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
@@ -48,3 +49,17 @@ def test_each_page_quotes_the_recorded_final_evaluations():
             assert values.split(", ") == expected, f"{os.path.basename(page)}: per-seed results"
             quoted += 1
     assert quoted == 6  # every vector-observation script's page
+
+
+def test_the_readme_results_table_is_the_recorded_one():
+    with open(os.path.join(ROOT, "benchmarks", "results", "learning.csv")) as f:
+        rows = [row for row in csv.DictReader(f) if not row["flags"]]
+    with open(os.path.join(ROOT, "README.md")) as f:
+        table = re.findall(r"\| `(\w+\.py)` \| (\S+) \| (\d+)k \| [^|]+ \| (\d+)/(\d+) [^|]+ \| (\d+) s \|", f.read())
+    assert len(table) == 6
+    bars = {"CartPole-v1": 475, "Pendulum-v1": -200}
+    for script, env, budget, hits, n, wall in table:
+        runs = [r for r in rows if (r["script"], r["env"], r["budget"]) == (script, env, str(int(budget) * 1000))]
+        assert len(runs) == int(n), script
+        assert sum(float(r["eval_mean_return"]) >= bars[env] for r in runs) == int(hits), script
+        assert f"{statistics.median(float(r['wall_s']) for r in runs):.0f}" == wall, script
