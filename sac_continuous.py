@@ -8,15 +8,16 @@ Where it departs from the chapter and the papers:
 - one sigma per action dimension (the chapter's sigma in (7.25) is a scalar), log sigma hard-clamped to [-5, 2]
   (CleanRL's range; the authors' code clips at [-20, 2]);
 - log pi is the density of the squashed action in (-1, 1)^d, not of the action rescaled to the bounds;
-- alpha (the chapter's beta, fixed) is tuned toward an entropy of -dim(A) from 1, by a loss on log alpha (alpha_loss);
-- no state-value network V (2018a has one) and the min-of-critics form of (7.24), as in 2018b;
+- alpha (the chapter's beta, fixed in its equations) is tuned toward an entropy of -dim(A) from 1, by a loss on
+  log alpha where 2018b's eq. 18 has alpha (alpha_loss);
+- no state-value network V (2018a has one), as in 2018b; the actor's loss takes the min of the two critics (both);
 - one learning rate of 1e-3 for all Adam optimizers (the papers: 3e-4);
 - the first `--learning-starts` steps act uniformly at random, to fill the replay buffer;
 - (1 - terminated) in every target: a true terminal state stops the bootstrap, a time limit does not (the chapter
   leaves terminal states out of its targets);
 - gamma 0.98 and a budget of 20k steps, sized for Pendulum-v1 (the papers: 0.99, 1M steps).
 
-    python sac_continuous.py --env-id MountainCarContinuous-v0 --total-timesteps 50000  # Pendulum-v1, 20k steps
+    python sac_continuous.py --env-id MountainCarContinuous-v0 --total-timesteps 50000  # no flags: Pendulum-v1, 20k
     tensorboard --logdir runs
 """
 
@@ -143,7 +144,7 @@ class Actor(nn.Module):
         return self.mean(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
-        """The mean action tanh(mu(s)), rescaled: SAC's evaluation policy."""
+        """tanh(mu(s)), rescaled (the squashed Gaussian's median, not its mean): SAC's evaluation policy."""
         return self.action_bias + self.action_scale * torch.tanh(self(x)[0])
 
 

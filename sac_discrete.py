@@ -6,7 +6,7 @@ and the actor loss summed over all actions with their probabilities instead of e
 
 Where it departs from the chapter and the papers:
 - the expectations over a' in (7.22) and a in (7.24) are exact sums, as in Christodoulou (the chapter samples);
-- alpha is tuned toward an entropy of 0.5 log|A| (Christodoulou: 0.98 log|A|) from 1, by a loss on log alpha;
+- alpha is tuned toward an entropy of 0.5 log|A| (Christodoulou: 0.98 log|A|) from 1, by a loss on log alpha, not alpha;
 - soft target updates with tau = 0.02 every 4 environment steps (Christodoulou copies the critics every 8000);
 - learning rates of 1e-3, batches of 256, MLPs 256-256 (Christodoulou: 3e-4, 64, Atari's CNN: sac_discrete_atari.py);
 - the first `--learning-starts` steps act uniformly at random; the final evaluation is greedy, argmax_a pi(a|s);
