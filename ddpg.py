@@ -212,7 +212,7 @@ def main() -> None:
     actor_loss_value = torch.zeros(())
     if checkpoint is not None:  # --resume: the loop's variables, by name, as the checkpoint saved them
         loop = checkpoints.restore(checkpoint, obs)
-        global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
+        global_step, updates, obs, autoreset = loop["global_step"], loop["updates"], loop["obs"], loop["autoreset"]
         actor_loss_value = loop["actor_loss_value"]
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
     while global_step < args.total_timesteps and not interrupted.is_set() and diverged is None:
@@ -549,7 +549,7 @@ class Checkpoints:
             for key, value in vars(part).items()
         }
 
-    def restore(self, checkpoint: dict, obs) -> tuple:
+    def restore(self, checkpoint: dict, obs) -> dict:
         """Put the run back as it was saved; returns the loop's variables (counters, observations), by name."""
         for name, part in self.parts.items():
             saved = checkpoint["parts"][name]

@@ -189,7 +189,7 @@ def main() -> None:
     global_step, updates, autoreset = 0, 0, np.zeros(args.num_envs, dtype=bool)
     if checkpoint is not None:  # --resume: the loop's variables, by name, as the checkpoint saved them
         loop = checkpoints.restore(checkpoint, obs)
-        global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
+        global_step, updates, obs, autoreset = loop["global_step"], loop["updates"], loop["obs"], loop["autoreset"]
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
     while global_step < args.total_timesteps and not interrupted.is_set() and diverged is None:
         previous_step, global_step = global_step, min(global_step + args.num_envs, args.total_timesteps)
@@ -530,7 +530,7 @@ class Checkpoints:
             for key, value in vars(part).items()
         }
 
-    def restore(self, checkpoint: dict, obs) -> tuple:
+    def restore(self, checkpoint: dict, obs) -> dict:
         """Put the run back as it was saved; returns the loop's variables (counters, observations), by name."""
         for name, part in self.parts.items():
             saved = checkpoint["parts"][name]

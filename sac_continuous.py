@@ -10,7 +10,7 @@ Where it departs from the chapter and the papers:
 - log pi is the density of the squashed action in (-1, 1)^d, not of the action rescaled to the bounds;
 - alpha (the chapter's beta, fixed in its equations) is tuned toward an entropy of -dim(A) from 1, by a loss on
   log alpha where 2018b's eq. 18 has alpha (alpha_loss);
-- no state-value network V (2018a has one), as in 2018b; the actor's loss takes the min of the two critics (both);
+- no state-value network V (2018a has one), as in 2018b; the actor's loss takes the min of both critics (both papers);
 - one learning rate of 1e-3 for all Adam optimizers (the papers: 3e-4);
 - the first `--learning-starts` steps act uniformly at random, to fill the replay buffer;
 - (1 - terminated) in every target: a true terminal state stops the bootstrap, a time limit does not (the chapter
@@ -262,7 +262,7 @@ def main() -> None:
     alpha_loss_value = torch.zeros(())
     if checkpoint is not None:  # --resume: the loop's variables, by name, as the checkpoint saved them
         loop = checkpoints.restore(checkpoint, obs)
-        global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
+        global_step, updates, obs, autoreset = loop["global_step"], loop["updates"], loop["obs"], loop["autoreset"]
         alpha, actor_loss_value, alpha_loss_value = loop["alpha"], loop["actor_loss_value"], loop["alpha_loss_value"]
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
     while global_step < args.total_timesteps and not interrupted.is_set() and diverged is None:
@@ -611,7 +611,7 @@ class Checkpoints:
             for key, value in vars(part).items()
         }
 
-    def restore(self, checkpoint: dict, obs) -> tuple:
+    def restore(self, checkpoint: dict, obs) -> dict:
         """Put the run back as it was saved; returns the loop's variables (counters, observations), by name."""
         for name, part in self.parts.items():
             saved = checkpoint["parts"][name]

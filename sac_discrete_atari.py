@@ -10,7 +10,7 @@ returns logged and evaluated are the game's real score.
 
 Where it departs from the chapter and the papers (the settings are CleanRL's sac_atari.py):
 - the expectations over a' in (7.22) and a in (7.24) are exact sums, as in Christodoulou (the chapter samples);
-- alpha is tuned toward an entropy of 0.89 log|A| (Christodoulou: 0.98 log|A|) from 1, by a loss on log alpha;
+- alpha tuned toward an entropy of 0.89 log|A| (Christodoulou: 0.98 log|A|) from 1, by a loss on log alpha, not alpha;
 - the target critics are copied every 8000 environment steps (tau = 1), as Christodoulou does, not soft-updated;
 - Adam with eps = 1e-4 (PyTorch's default: 1e-8) for the actor, the critics and alpha, as CleanRL's sac_atari.py;
 - the first `--learning-starts` steps act uniformly at random; the final evaluation is greedy, argmax_a pi(a|s);
@@ -270,7 +270,7 @@ def main() -> None:
     global_step, updates, autoreset = 0, 0, np.zeros(args.num_envs, dtype=bool)
     if checkpoint is not None:  # --resume: the loop's variables, by name, as the checkpoint saved them
         loop = checkpoints.restore(checkpoint, obs)
-        global_step, updates, obs, autoreset = (loop[name] for name in ("global_step", "updates", "obs", "autoreset"))
+        global_step, updates, obs, autoreset = loop["global_step"], loop["updates"], loop["obs"], loop["autoreset"]
         alpha = loop["alpha"]
     start_time, start_step, diverged = time.time(), global_step, None  # diverged: why the loss stopped being finite
     while global_step < args.total_timesteps and not interrupted.is_set() and diverged is None:
@@ -690,7 +690,7 @@ class Checkpoints:
             for key, value in vars(part).items()
         }
 
-    def restore(self, checkpoint: dict, obs) -> tuple:
+    def restore(self, checkpoint: dict, obs) -> dict:
         """Put the run back as it was saved; returns the loop's variables (counters, observations), by name."""
         for name, part in self.parts.items():
             saved = checkpoint["parts"][name]
