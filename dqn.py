@@ -5,7 +5,7 @@ iteration (7.1)-(7.2) made online: an epsilon-greedy agent fills a replay buffer
 targets of a periodically copied target network (7.4)-(7.5).
 
 Where it departs from the chapter and the paper:
-- the Huber loss of the chapter's listing (7.2.5), not the squared error of (7.2) (Mnih et al. clip the error);
+- the squared error of (7.2), averaged over the batch (7.2 sums), where the listing (7.2.5) and Mnih et al. use Huber;
 - Adam, its learning rate falling linearly from 2e-3 to 0 over the run (`--anneal-lr`), not RMSProp at a fixed rate;
 - epsilon falls from 1 to 0.02 (the chapter: 0.01; Mnih et al.: 0.1) over the first 10 % of the run, then stays;
 - the target network is copied every 250 environment steps (7.2.4 counts gradient steps; here 125 of them);
@@ -17,7 +17,7 @@ Where it departs from the chapter and the paper:
 - CleanRL's MLP with hidden layers of 120 and 84 for vector observations; frames and the Nature CNN are in
   the _atari version of this script.
 
-    python dqn.py --env-id Acrobot-v1 --total-timesteps 100000  # CartPole-v1 and 50k steps without flags
+    python dqn.py --env-id Acrobot-v1 --total-timesteps 100000  # CartPole-v1 and 75k steps without flags
     tensorboard --logdir runs
 """
 
@@ -47,7 +47,7 @@ from torch.utils.tensorboard import SummaryWriter
 @dataclass
 class Args:
     env_id: str = "CartPole-v1"  # any registered id with vector observations, `module:EnvName-v0` too
-    total_timesteps: int = 50_000  # environment steps of training, all environments together
+    total_timesteps: int = 75_000  # environment steps of training, all environments together
     learning_rate: float = 2e-3  # the learning rate of the Adam optimizer (its starting value with --anneal-lr)
     anneal_lr: bool = True  # lower the learning rate linearly from `learning-rate` to 0 over `total-timesteps`
     num_envs: int = 1  # the number of parallel environments
@@ -145,10 +145,11 @@ def td_target(target_network, rewards, next_obs, terminated, gamma: float) -> to
 def td_loss(q_network, obs, actions, target):
     """The regression of (7.2)/(7.4) on one mini-batch; returns the loss and Q(s, a)."""
     q_value = q_network(obs).gather(1, actions.long().unsqueeze(1)).squeeze(1)
-    # Huber loss, as in the chapter's listing (7.2.5) and Mnih et al. 2015: 0.5 * (y - Q)^2 for |y - Q| <= 1 and
-    # linear beyond, so the update follows (y - Q) * grad Q of (7.3) with the error clipped to [-1, 1] (a descent
-    # step on the loss adds it: theta <- theta + alpha (y - Q) grad Q, where (7.4) prints a minus sign).
-    return F.smooth_l1_loss(q_value, target), q_value
+    # The squared error of (7.2), averaged over the batch. Its gradient is -2 (y - Q) grad Q, so a descent step adds
+    # (7.3): theta <- theta + alpha (y - Q) grad Q, with the 2 in alpha ((7.4) prints a minus sign). Each sample
+    # weighs as much as its error; the Huber loss of the listing (7.2.5) and of the _atari scripts caps that at 1,
+    # and on CartPole the Huber loss's runs often fell back from 500 late in a run (benchmarks/results/dqn_defaults.md).
+    return F.mse_loss(q_value, target), q_value
 
 
 def update_target(target_network: nn.Module, network: nn.Module, tau: float) -> None:

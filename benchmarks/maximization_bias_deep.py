@@ -11,6 +11,7 @@ DQN near it ((7.6) picks the action with one network and scores it with the othe
     python benchmarks/maximization_bias_deep.py --jobs 2        # 2 scripts x 10 seeds at the scripts' defaults
 """
 
+import importlib
 import os
 import sys
 from dataclasses import dataclass, field
@@ -33,7 +34,7 @@ GAMMA = 0.99  # the scripts' default
 class Args:
     seeds: list[int] = field(default_factory=lambda: list(range(1, 11)))
     """the seeds, the same for both scripts"""
-    total_timesteps: int = 50_000
+    total_timesteps: int = importlib.import_module("dqn").Args.total_timesteps
     """the budget of every run (the scripts' default)"""
     window: int = 2_500
     """environment steps per point of the curves"""

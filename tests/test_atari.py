@@ -203,8 +203,9 @@ def test_the_atari_scripts_share_their_buffer_and_plumbing():
 
 
 def test_the_atari_scripts_targets_and_losses_are_their_vector_twins():
-    # so that the tests of the targets and losses in test_dqn_family.py and test_sac.py test these copies too
-    functions = {"dqn.py": ("td_target", "td_loss", "update_target", "linear_schedule")}
+    # so that the tests of the targets and losses in test_dqn_family.py and test_sac.py test these copies too (the
+    # DQN family's loss differs: Huber here, the squared error of (7.2) there; test_dqn_family.py tests both)
+    functions = {"dqn.py": ("td_target", "update_target", "linear_schedule")}
     functions["double_dqn.py"] = functions["dqn.py"]
     functions["sac_discrete.py"] = ("critic_target", "critic_loss", "actor_loss", "alpha_loss", "update_target")
     for vector, names in functions.items():

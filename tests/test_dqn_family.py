@@ -30,12 +30,17 @@ def test_double_dqn_target_is_eq_7_6():
     assert torch.allclose(y, torch.tensor([1 + 0.9 * 1, 0.5, -1 + 0.9 * -1]))
 
 
-def test_td_loss_is_huber_on_the_taken_action():
+@pytest.mark.parametrize("name", ["dqn", "double_dqn", "dqn_atari", "double_dqn_atari"])
+def test_td_loss_is_eq_7_2_on_the_taken_action_and_huber_on_atari(name):
     q_network = lambda s: torch.tensor([[0.0, 2.0], [1.0, 0.0]])  # noqa: E731
-    loss, q_value = dqn.td_loss(q_network, None, torch.tensor([1, 0]), torch.tensor([2.5, 4.0]))
+    loss, q_value = importlib.import_module(name).td_loss(
+        q_network, None, torch.tensor([1, 0]), torch.tensor([2.5, 4.0])
+    )
     assert torch.equal(q_value, torch.tensor([2.0, 1.0]))
-    # errors 0.5 (quadratic: 0.5 * 0.5^2) and 3 (linear: 3 - 0.5), averaged
-    assert loss.item() == pytest.approx((0.125 + 2.5) / 2)
+    if name.endswith("_atari"):  # errors 0.5 (quadratic: 0.5 * 0.5^2) and 3 (linear: 3 - 0.5), averaged
+        assert loss.item() == pytest.approx((0.125 + 2.5) / 2)
+    else:  # the squared errors 0.5^2 and 3^2, averaged
+        assert loss.item() == pytest.approx((0.25 + 9.0) / 2)
 
 
 @pytest.mark.parametrize("script", ["dqn.py", "double_dqn.py"])
