@@ -145,8 +145,8 @@ def td_target(target_network, rewards, next_obs, terminated, gamma: float) -> to
 def td_loss(q_network, obs, actions, target):
     """The regression of (7.2)/(7.4) on one mini-batch; returns the loss and Q(s, a)."""
     q_value = q_network(obs).gather(1, actions.long().unsqueeze(1)).squeeze(1)
-    # The squared error of (7.2), averaged over the batch. Its gradient is -2 (y - Q) grad Q, so a descent step adds
-    # (7.3): theta <- theta + alpha (y - Q) grad Q, with the 2 in alpha ((7.4) prints a minus sign). Each sample
+    # The squared error of (7.2), averaged over the batch. Its gradient is -2 times (7.3), so a descent step is (7.4),
+    # theta <- theta + alpha (y - Q) grad Q, with the 2 in alpha (the chapter prints (7.4) with a minus). Each sample
     # weighs as much as its error; the Huber loss of the listing (7.2.5) and of the _atari scripts caps that at 1,
     # and on CartPole the Huber loss's runs often fell back from 500 late in a run (benchmarks/results/dqn_defaults.md).
     return F.mse_loss(q_value, target), q_value
