@@ -15,7 +15,7 @@ Where it departs from the chapter and the paper (the settings are CleanRL's dqn_
 - the target network is copied every 1000 environment steps, 250 gradient steps (7.2.4 and Mnih et al.
   count gradient steps; Mnih et al. copy it every 10k);
 - (1 - terminated) in every target: a terminal state (in training, a lost life too) stops the bootstrap, a time
-  limit does not (the chapter's equations leave terminals out; its listing (7.2.5) masks with SB3's `dones`, alike);
+  limit does not (the chapter's equations leave terminals out; its listing (7.2.5) masks with SB3's `dones`, the same);
 - the final evaluation is fully greedy (Mnih et al.: epsilon = 0.05), on games cut at 5 minutes (18k frames) as theirs;
 - FIRE starts each life in a game whose action 1 is FIRE, in evaluation too (OpenAI Baselines and SB3: in training);
 - ALE/...-v5 ids keep their sticky actions (Machado et al. 2018); the NoFrameskip-v4 ids have none.

@@ -78,7 +78,7 @@ class Args:
     resume: Optional[str] = None  # continue the run of this checkpoint (or run directory) exactly where it stopped
 
 
-# The algorithm: the replay buffer, the Q-network, the TD target, the loss on (7.2)'s error, the target update.
+# The algorithm: the replay buffer, the Q-network, the TD target, the loss (7.2), the target update (7.11).
 
 
 class Batch(NamedTuple):
@@ -148,7 +148,7 @@ def td_loss(q_network, obs, actions, target):
     # The squared error of (7.2), averaged over the batch. Its gradient is -2 times (7.3), so a descent step is (7.4),
     # theta <- theta + alpha (y - Q) grad Q, with the 2 in alpha (the chapter prints (7.4) with a minus). Each sample
     # weighs as much as its error; the Huber loss of the listing (7.2.5) and of the _atari scripts caps that at 1,
-    # and on CartPole the Huber loss's runs often fell back from 500 late in a run (benchmarks/results/dqn_defaults.md).
+    # and on CartPole, Huber runs often fall back from 500 late in training (benchmarks/results/dqn_defaults.md).
     return F.mse_loss(q_value, target), q_value
 
 
