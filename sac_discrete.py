@@ -7,7 +7,7 @@ and the actor loss summed over all actions with their probabilities instead of e
 Where it departs from the chapter and the papers:
 - the expectations over a' in (7.22) and a in (7.24) are exact sums, as in Christodoulou (the chapter samples);
 - (7.22) averages the two target critics where the chapter takes their min (Zhou et al. 2022; --no-average-target);
-- alpha tuned toward 0.5 log|A| (Christodoulou: 0.98 log|A|) from 0.01 (Christodoulou: 1), by a loss on log alpha;
+- alpha tuned toward 0.5 log|A| (Christodoulou: 0.98 log|A|) from 1, by a loss on log alpha;
 - an update every 4 env steps, the targets moved by tau = 0.02 (the chapter: 0.005; CleanRL's sac_atari: 1 every 8000);
 - one learning rate of 1e-3 for all Adam optimizers (the papers: 3e-4); the critic loss (7.23) has no factor 1/2;
 - batches of 256 and MLPs 256-256 (CleanRL's sac_atari: 64 and a CNN, in sac_discrete_atari.py);
@@ -59,7 +59,7 @@ class Args:
     learning_starts: int = 1_000  # environment steps of uniformly random actions before the first gradient step
     update_frequency: int = 4  # environment steps per gradient step of the critics, the actor and the temperature
     target_network_frequency: int = 4  # environment steps per target critic update (with --tau 1: DQN's hard copy)
-    alpha: float = 0.01  # the temperature alpha, the chapter's beta in (7.22)-(7.24): fixed, or where tuning starts
+    alpha: float = 1.0  # the temperature alpha, the chapter's beta in (7.22)-(7.24): fixed, or where tuning starts
     autotune: bool = True  # tune alpha toward the target entropy (Haarnoja et al. 2018b), from --alpha
     target_entropy_scale: float = 0.5  # the target entropy as a fraction of log|A|, pi's maximum (Christodoulou: 0.98)
     average_target: bool = True  # the target takes the mean of the two target critics, not (7.22)'s min (Zhou et al.)

@@ -1,6 +1,7 @@
-"""Discrete SAC beyond CartPole: sac_discrete.py on CartPole-v1 and Acrobot-v1 at its defaults, and beside them with
-the chapter's min of the two target critics in (7.22), and with that min and the temperature tuned from 1
-(Christodoulou's start), on the same seeds.
+"""Discrete SAC beyond CartPole: sac_discrete.py on CartPole-v1 and Acrobot-v1 at its defaults (the mean of the two
+target critics in (7.22), the temperature tuned from 1), and beside them with the settings it had before, on the same
+seeds: the mean with the temperature tuned from 0.01, the chapter's min of the two target critics with the temperature
+tuned from 0.01, and the min tuned from 1 (the first defaults, Christodoulou's start).
 
 Acrobot pays -1 at every step until the tip swings above the bar, so until a first episode reaches it every action
 looks the same to the critics. What the policy does then decides whether that episode ever comes. For each run the
@@ -10,7 +11,8 @@ entropy over training on Acrobot, each seed and (from 5 seeds on) their mean wit
 
     pip install -r benchmarks/requirements-bench.txt
     python benchmarks/sac_discrete_tasks.py --jobs 2              # seeds 1-5, every setting, both tasks
-    python benchmarks/sac_discrete_tasks.py --seeds 16 17 18 19 20 --configs "defaults (the mean of the target critics)"
+    python benchmarks/sac_discrete_tasks.py --seeds 21 22 23 24 25 --tasks Acrobot-v1 \\
+        --configs "defaults (the mean of the target critics, alpha tuned from 1)" --out-dir /tmp/acrobot_21_25
 """
 
 import os
@@ -27,9 +29,10 @@ from learning import curve, plot_seeds, wilson_ci  # noqa: E402
 SCRIPT = "sac_discrete.py"
 TASKS = {"CartPole-v1": (100_000, 475.0), "Acrobot-v1": (100_000, -100.0)}  # budget, the bar of a final evaluation
 CONFIGS = {
-    "defaults (the mean of the target critics)": (),
-    "the min of the target critics, (7.22)": ("--no-average-target",),  # the defaults until it failed Acrobot
-    "the min, alpha tuned from 1": ("--no-average-target", "--alpha", "1"),  # Christodoulou's start, the first defaults
+    "defaults (the mean of the target critics, alpha tuned from 1)": (),
+    "the mean, alpha tuned from 0.01": ("--alpha", "0.01"),  # the defaults before alpha went back to 1
+    "the min of (7.22), alpha tuned from 0.01": ("--no-average-target", "--alpha", "0.01"),  # until it failed Acrobot
+    "the min, alpha tuned from 1": ("--no-average-target",),  # the first defaults
 }
 
 

@@ -19,7 +19,10 @@ def test_the_agent_takes_the_best_action_of_a_bandit(script, in_process, tmp_pat
     # Discrete: only action 1 pays (1 per episode). Continuous: the reward is minus the squared distance from the
     # best action, which lies in a different place of each dimension's range (the best earns 0).
     module = importlib.import_module(script[: -len(".py")])
-    in_process(module, ["--env-id", SPECS[script].env("Bandit"), *BANDIT, "--eval-episodes", "5"])
+    # Discrete SAC's alpha starts at 1, where its softmax policy stays near uniform for longer than this budget
+    # (about 0.7 of the last 100 episodes on action 1); started at 0.1 it can commit to the best action.
+    start = ["--alpha", "0.1"] if script == "sac_discrete.py" else []
+    in_process(module, ["--env-id", SPECS[script].env("Bandit"), *BANDIT, *start, "--eval-episodes", "5"])
     logged = scalars(tmp_path)
     evaluation = [value for _, value in logged["eval/episodic_return"]]
     training = [value for step, value in logged["charts/episodic_return"] if step > 800]  # the last 100 episodes
