@@ -21,6 +21,7 @@ side with its 95 % bootstrap interval, and the difference with its interval) and
     pip install -r benchmarks/requirements-bench.txt -r requirements-mujoco.txt
     python benchmarks/vs_cleanrl.py --cleanrl ~/cleanrl --cleanrl-python ~/cleanrl-venv/bin/python
     python benchmarks/vs_cleanrl.py ... --algorithms td3 --seeds 1 2 3 --sides cleanrl   # a part of it
+    python benchmarks/vs_cleanrl.py --sides   # no side: runs nothing, tabulates the finished runs of the seeds
 """
 
 import csv
@@ -112,7 +113,7 @@ class Args:
     algorithms: list[str] = field(default_factory=lambda: list(CASES))
     """the comparisons to run: ddpg, td3, sac (HalfCheetah-v4), dqn, double_dqn (CartPole-v1)"""
     sides: list[str] = field(default_factory=lambda: ["ours", "cleanrl"])
-    """which side's runs to run now (the report uses every finished run)"""
+    """which side's runs to run now (none: only the report; it uses the finished runs of the algorithms and seeds)"""
     seeds: list[int] = field(default_factory=lambda: [1, 2, 3, 4, 5])
     """the seeds, the same on both sides"""
     jobs: int = 1
