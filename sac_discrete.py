@@ -51,6 +51,7 @@ class Args:
     total_timesteps: int = 100_000  # environment steps of training, all environments together
     policy_lr: float = 1e-3  # the learning rate of the actor's Adam optimizer
     q_lr: float = 1e-3  # the learning rate of the critics' Adam optimizer (and of the temperature's, with --autotune)
+    anneal_lr: bool = False  # lower the learning rates linearly to 0 over `total-timesteps`, as dqn.py does
     num_envs: int = 1  # the number of parallel environments
     buffer_size: int = 100_000  # the replay buffer's capacity in transitions
     gamma: float = 0.98  # the discount factor gamma
@@ -265,6 +266,9 @@ def main() -> None:
         obs = next_obs
         log_episodes(writer, infos, global_step, recent_returns)
 
+        if args.anneal_lr:  # every learning rate falls linearly from its flag's value to 0 at the last step
+            for opt, lr in (q_optimizer, args.q_lr), (actor_optimizer, args.policy_lr), (alpha_optimizer, args.q_lr):
+                opt.param_groups[0]["lr"] = lr * (1.0 - global_step / args.total_timesteps)
         if global_step > args.learning_starts:
             for _ in range(crossed(previous_step, global_step, args.update_frequency)):
                 data = rb.sample(args.batch_size, device)

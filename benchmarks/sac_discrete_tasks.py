@@ -1,7 +1,8 @@
 """Discrete SAC beyond CartPole: sac_discrete.py on CartPole-v1 and Acrobot-v1 at its defaults (the mean of the two
-target critics in (7.22), the temperature tuned from 1), and beside them with the settings it had before, on the same
-seeds: the mean with the temperature tuned from 0.01, the chapter's min of the two target critics with the temperature
-tuned from 0.01, and the min tuned from 1 (the first defaults, Christodoulou's start).
+target critics in (7.22), the temperature tuned from 1), with its learning rates decayed to 0 (--anneal-lr), and with
+the settings it had before, on the same seeds: the mean with the temperature tuned from 0.01, the chapter's min of the
+two target critics with the temperature tuned from 0.01, and the min tuned from 1 (the first defaults, Christodoulou's
+start).
 
 Acrobot pays -1 at every step until the tip swings above the bar, so until a first episode reaches it every action
 looks the same to the critics. What the policy does then decides whether that episode ever comes. For each run the
@@ -30,6 +31,7 @@ SCRIPT = "sac_discrete.py"
 TASKS = {"CartPole-v1": (100_000, 475.0), "Acrobot-v1": (100_000, -100.0)}  # budget, the bar of a final evaluation
 CONFIGS = {
     "defaults (the mean of the target critics, alpha tuned from 1)": (),
+    "the defaults with the learning rates decayed to 0": ("--anneal-lr",),
     "the mean, alpha tuned from 0.01": ("--alpha", "0.01"),  # the defaults before alpha went back to 1
     "the min of (7.22), alpha tuned from 0.01": ("--no-average-target", "--alpha", "0.01"),  # until it failed Acrobot
     "the min, alpha tuned from 1": ("--no-average-target",),  # the first defaults
@@ -107,7 +109,7 @@ def main() -> None:
         return
     budget = TASKS["Acrobot-v1"][0]
     fig, (ret, ent) = plt.subplots(2, 1, figsize=(7, 6.4), sharex=True)
-    for config, color in zip(args.configs, ("tab:blue", "tab:red", "tab:green", "tab:purple")):
+    for config, color in zip(args.configs, ("tab:blue", "tab:orange", "tab:red", "tab:green", "tab:purple")):
         runs = [finished[config, "Acrobot-v1", seed][0] for seed in args.seeds]
         x, _ = curve(runs[0], budget)
         plot_seeds(ret, x, [curve(logged, budget)[1] for logged in runs], args.seeds, color, f"{config}: ")

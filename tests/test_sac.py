@@ -184,3 +184,25 @@ def test_discrete_schedule_of_updates_and_targets(in_process, monkeypatch):
     n_updates = 1500 // 4 - 498 // 4
     assert events.count("c") == 2 * n_updates and events.count("a") == n_updates
     assert events.count("t") == 2 * 4
+
+
+@pytest.mark.parametrize("anneal", [True, False])
+def test_discrete_learning_rates_fall_linearly_to_0(anneal, in_process, monkeypatch):
+    # with --anneal-lr the gradient step at environment step t uses each flag's rate times 1 - t/T; without, the flag's
+    # rate itself
+    rates = {}
+
+    class RecordingAdam(torch.optim.Adam):
+        def step(self, closure=None):
+            rates.setdefault(id(self), []).append(self.param_groups[0]["lr"])
+            return super().step(closure)
+
+    monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
+    flags = ["--q-lr", "2e-3", "--policy-lr", "1e-3", "--eval-episodes", "0", *(["--anneal-lr"] if anneal else [])]
+    in_process(sac_discrete, [*SPECS["sac_discrete.py"].tiny, *flags])
+    critics, actor, temperature = rates.values()  # in the order of their first steps (alpha is tuned by default)
+    steps = np.arange(502, 1501, 2)  # learning from step 500 of 1500, a gradient step every 2 (SAC_DISCRETE_TINY)
+    left = 1 - steps / 1500 if anneal else np.ones(len(steps))
+    np.testing.assert_allclose(critics, 2e-3 * left, rtol=1e-6)
+    np.testing.assert_allclose(temperature, 2e-3 * left, rtol=1e-6)
+    np.testing.assert_allclose(actor, 1e-3 * left, rtol=1e-6)
