@@ -162,3 +162,28 @@ def test_a_rollout_from_a_replayed_observation_obtains_the_return_of_the_real_ep
             break
     obtained = overestimation_mujoco.obtained_values("Hopper-v5", policy, start[None], gamma, horizon=30)
     assert obtained[0] == pytest.approx(value, rel=1e-6)
+
+
+cartpole_endings = importlib.import_module("benchmarks.cartpole_endings")
+
+
+def test_cartpole_endings_tells_the_cart_off_the_track_from_the_pole_down():
+    env = gym.make("CartPole-v1")
+    assert cartpole_endings.ending(np.array([2.5, 0.0, 0.0, 0.0]), True, env) == "off the track"
+    assert cartpole_endings.ending(np.array([-2.5, 0.0, 0.05, 0.0]), True, env) == "off the track"
+    assert cartpole_endings.ending(np.array([0.3, 0.0, 0.25, 0.0]), True, env) == "pole fell"
+    assert cartpole_endings.ending(np.array([2.5, 0.0, 0.0, 0.0]), False, env) == "time limit"
+
+
+def test_cartpole_endings_plays_the_actor_it_is_given():
+    import torch
+
+    class PushLeft(torch.nn.Module):  # logits that always prefer action 0, the push to the left
+        def forward(self, obs):
+            return torch.tensor([[5.0, -5.0]]).expand(len(obs), 2)
+
+    greedy = cartpole_endings.play(PushLeft(), greedy=True, episodes=3, seed=0)
+    assert [end for _, end, _ in greedy] == ["pole fell"] * 3  # pushed one way, the pole falls the other way first
+    assert all(8 <= ret <= 12 for ret, _, _ in greedy) and all(x < 0 for _, _, x in greedy)
+    sampled = cartpole_endings.play(PushLeft(), greedy=False, episodes=20, seed=0)  # pi(right) = e^-10: still left
+    assert [r for r, _, _ in sampled] == [r for r, _, _ in cartpole_endings.play(PushLeft(), True, 20, 0)]
