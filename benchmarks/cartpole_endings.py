@@ -3,8 +3,8 @@ time limit of 500 steps comes first.
 
 CartPole-v1 ends an episode when the pole leans more than 12 degrees or when the cart's position leaves [-2.4, 2.4].
 For each seed this trains sac_discrete.py at its defaults (plus --flags) with --save-model, then plays the saved
-actor for 10 episodes greedily (argmax pi, the script's own evaluation) and 10 by sampling pi, and reports each
-episode's return, how it ended and where the cart was at the end.
+actor for 10 episodes greedily (argmax pi, as the script's own evaluation acts, on other episodes) and 10 by sampling
+pi, and reports the mean return, how many episodes ended each way and where the cart was at the end of each.
 
     pip install -r benchmarks/requirements-bench.txt
     python benchmarks/cartpole_endings.py --jobs 2       # the nine seeds of 1-50 that missed 475 at the defaults
