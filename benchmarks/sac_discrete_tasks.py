@@ -32,9 +32,9 @@ TASKS = {"CartPole-v1": (100_000, 475.0), "Acrobot-v1": (100_000, -100.0)}  # bu
 CONFIGS = {
     "defaults (the mean of the target critics, alpha tuned from 1)": (),
     "the defaults with the learning rates decayed to 0": ("--anneal-lr",),
-    "the mean, alpha tuned from 0.01": ("--alpha", "0.01"),  # the defaults before alpha went back to 1
-    "the min of (7.22), alpha tuned from 0.01": ("--no-average-target", "--alpha", "0.01"),  # until it failed Acrobot
-    "the min, alpha tuned from 1": ("--no-average-target",),  # the first defaults
+    "the mean, alpha tuned from 0.01": ("--alpha", "0.01"),
+    "the min of (7.22), alpha tuned from 0.01": ("--no-average-target", "--alpha", "0.01"),
+    "the min, alpha tuned from 1": ("--no-average-target",),  # Christodoulou's and CleanRL's target and start
 }
 
 
